@@ -1,0 +1,338 @@
+"""Batched pixel DeepMind Control environments on MJX (MuJoCo Warp).
+
+One `Env` steps N worlds of one task with one jitted function. Physics runs through
+`mjx.step` with the Warp implementation; pixels come from MuJoCo Warp's batch ray
+tracer (`mjx.refit_bvh` / `mjx.render`), so the whole step, render included, stays on
+the device and inside `jax.jit` / `lax.scan`.
+
+A `Task` supplies what differs between dm_control tasks: the model, the reset
+distribution, the flat state observation and the reward. Each domain module
+(`envs/cheetah.py`, ...) mirrors its dm_control original.
+"""
+
+import abc
+import functools
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+from mujoco.mjx import mjxw_types
+
+FRAME_SIZE = 84
+FRAME_STACK = 3
+EPISODE_STEPS = 1000
+
+
+class Task(abc.ABC):
+    """One dm_control task re-implemented in JAX.
+
+    Subclasses set `name`, `n_substeps` (physics steps per control step, i.e.
+    dm_control's control_timestep / physics timestep) and implement `initialize`,
+    `observation` and `reward`. `observation` and `reward` see one world's `mjx.Data`
+    (they are vmapped over worlds) after a full forward pass, as dm_control's task code
+    sees `physics` after `mj_forward`; `initialize` sees the whole batch.
+    """
+
+    name: str
+    suite: tuple[str, str]  # the dm_control (domain, task) this task mirrors
+    n_substeps: int
+    camera: int = 0
+    # Upper bounds for MuJoCo Warp's preallocated buffers: contacts per world (the
+    # contact buffer is shared by all worlds, naconmax = num_worlds * this) and
+    # constraint rows per world (njmax).
+    contacts_per_world: int = 16
+    constraints_per_world: int = 64
+
+    def __init__(self):
+        self.model = self.build_model()
+
+    def build_model(self) -> mujoco.MjModel:
+        """The MuJoCo model, with options MJX lacks switched off."""
+        return load_suite_model(self.suite[0])
+
+    @abc.abstractmethod
+    def initialize(self, physics: "Physics", key: jax.Array) -> mjx.Data:
+        """Episode-start states of every world, already forwarded."""
+
+    @abc.abstractmethod
+    def observation(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """dm_control's observation dict for one world, in dm_control's key order."""
+
+    @abc.abstractmethod
+    def reward(self, data: mjx.Data) -> jax.Array:
+        """dm_control's reward for one world."""
+
+    def flat_observation(self, data: mjx.Data) -> jax.Array:
+        """The observation dict flattened in key order, as dm_control's flatten does."""
+        parts = self.observation(data).values()
+        return jnp.concatenate([jnp.ravel(p) for p in parts]).astype(jnp.float32)
+
+
+def load_suite_model(domain: str, xml_filter: Callable[[str], str] | None = None) -> mujoco.MjModel:
+    """Compile a dm_control suite model from the XML files of the installed package."""
+    import importlib
+
+    module = importlib.import_module(f"dm_control.suite.{domain}")
+    xml, assets = module.get_model_and_assets()
+    if isinstance(xml, bytes):
+        xml = xml.decode()
+    if xml_filter is not None:
+        xml = xml_filter(xml)
+    return mujoco.MjModel.from_xml_string(xml, assets)
+
+
+def disable_energy(model: mujoco.MjModel) -> mujoco.MjModel:
+    """MJX rejects mjENBL_ENERGY; it only fills diagnostics no task reads, so clear it."""
+    model.opt.enableflags &= ~int(mujoco.mjtEnableBit.mjENBL_ENERGY)
+    return model
+
+
+def select_worlds(mask: jax.Array, new: mjx.Data, old: mjx.Data) -> mjx.Data:
+    """Per-world `where(mask, new, old)` over a batched Warp `Data`.
+
+    Fields Warp shares across worlds (the contact and constraint buffers) are not
+    per-world and are taken from `old`; the next forward pass rebuilds them.
+    """
+
+    def pick(path, n, o):
+        field = mjx.tree_path_to_attr_str(path)
+        if not mjxw_types._BATCH_DIM["Data"].get(field, True):  # pylint: disable=protected-access
+            return o
+        m = mask.reshape(mask.shape + (1,) * (n.ndim - mask.ndim))
+        return jnp.where(m, n, o)
+
+    return jax.tree_util.tree_map_with_path(pick, new, old)
+
+
+class Physics:
+    """The batched MJX model of one task: N worlds, stepped and forwarded together."""
+
+    def __init__(self, task: Task, num_worlds: int):
+        self.model = task.model
+        self.num_worlds = num_worlds
+        self.naconmax = num_worlds * task.contacts_per_world
+        self.njmax = task.constraints_per_world
+        self.mx = mjx.put_model(self.model, impl="warp")
+
+    def blank(self) -> mjx.Data:
+        """Fresh batched data at the model's default state (not forwarded)."""
+        make = lambda _: mjx.make_data(self.model, impl="warp", naconmax=self.naconmax, njmax=self.njmax)
+        return jax.vmap(make)(jnp.arange(self.num_worlds))
+
+    def set_state(self, qpos=None, qvel=None, act=None) -> mjx.Data:
+        """Fresh batched data with the given joint state (not forwarded)."""
+        d = self.blank()
+        updates = {k: v for k, v in (("qpos", qpos), ("qvel", qvel), ("act", act)) if v is not None}
+        return d.replace(**updates)
+
+    def forward(self, d: mjx.Data) -> mjx.Data:
+        return jax.vmap(mjx.forward, in_axes=(None, 0))(self.mx, d)
+
+    def step(self, d: mjx.Data, n: int = 1) -> mjx.Data:
+        one = lambda _, x: jax.vmap(mjx.step, in_axes=(None, 0))(self.mx, x)
+        return jax.lax.fori_loop(0, n, one, d) if n > 1 else one(0, d)
+
+    def in_contact(self, d: mjx.Data) -> jax.Array:
+        """[N] bool: the world has at least one active contact (dm_control's `ncon > 0`)."""
+        impl = d._impl  # pylint: disable=protected-access
+        active = jnp.arange(impl.contact__worldid.shape[0]) < impl.nacon[0]
+        counts = jnp.zeros(self.num_worlds, jnp.int32).at[impl.contact__worldid].add(active.astype(jnp.int32))
+        return counts > 0
+
+    def sample_without_contact(self, key: jax.Array, propose: Callable[[jax.Array], mjx.Data],
+                               max_tries: int = 100) -> mjx.Data:
+        """Rejection sampling as dm_control's `while penetrating:` resets do.
+
+        `propose(key)` returns unforwarded batched data; each world keeps its first
+        contact-free proposal. After `max_tries` rounds a world keeps its last proposal
+        (dm_control would loop on; the tasks here accept within a few tries).
+        """
+        key, sub = jax.random.split(key)
+        first = self.forward(propose(sub))
+
+        def cond(carry):
+            _, ok, _, i = carry
+            return (~jnp.all(ok)) & (i < max_tries)
+
+        def body(carry):
+            d, ok, k, i = carry
+            k, sub = jax.random.split(k)
+            cand = self.forward(propose(sub))
+            take = ~ok
+            d = select_worlds(take, cand, d)
+            ok = ok | ~self.in_contact(cand)
+            return self.forward(d), ok, k, i + 1
+
+        d, _, _, _ = jax.lax.while_loop(cond, body, (first, ~self.in_contact(first), key, 0))
+        return d
+
+
+@struct.dataclass
+class EnvState:
+    """State of N worlds. Per-world fields have a leading axis of size N."""
+
+    data: mjx.Data
+    obs: jax.Array  # [N, obs_dim] state observation to act on (of the new episode after a reset)
+    pixels: jax.Array  # [N, 84, 84, 3*stack] uint8 frame stack to act on, oldest frame first
+    reward: jax.Array  # [N] reward of the step just taken
+    done: jax.Array  # [N] the step just taken ended its episode (time limit or physics NaN)
+    nan: jax.Array  # [N] the step just taken produced a NaN in the physics (implies done)
+    last_obs: jax.Array  # [N, obs_dim] observation the step just taken ended in (before any reset)
+    last_frame: jax.Array  # [N, 84, 84, 3] frame the step just taken ended in (before any reset)
+    step_count: jax.Array  # [N] steps taken in the current episode
+    nan_count: jax.Array  # [N] physics NaNs hit so far
+    key: jax.Array
+
+
+class Env:
+    """N worlds of one task, stepped by one jitted function.
+
+    `reset(key) -> EnvState` and `step(state, action) -> EnvState` are pure and
+    jittable. An episode lasts `episode_steps` control steps (discount 1, truncation
+    at the limit); a world whose episode ends is reset inside `step`, its NaN physics
+    too (counted in `nan_count`, never propagated). dm_control tasks have no early
+    termination, so all worlds reach the time limit together and the reset branch runs
+    once per episode.
+
+    The batch size `num_worlds` is fixed when the env is made: MuJoCo Warp's render
+    context and contact buffer are allocated for exactly that many worlds, so `step`
+    cannot be vmapped over an extra axis; batch more worlds instead.
+
+    With `render=False` no render context is made and `pixels`/`last_frame` are empty
+    (for state-based agents and experts).
+    """
+
+    def __init__(self, task: Task, num_worlds: int, render: bool = True,
+                 frame_size: int = FRAME_SIZE, frame_stack: int = FRAME_STACK,
+                 episode_steps: int = EPISODE_STEPS):
+        if num_worlds < 1:
+            raise ValueError(f"num_worlds must be >= 1, got {num_worlds}.")
+        self.task = task
+        self.num_worlds = num_worlds
+        self.frame_size = frame_size
+        self.frame_stack = frame_stack
+        self.episode_steps = episode_steps
+        self.physics = Physics(task, num_worlds)
+        model = task.model
+        self.action_size = model.nu
+        self.ctrl_low = jnp.asarray(model.actuator_ctrlrange[:, 0], jnp.float32)
+        self.ctrl_high = jnp.asarray(model.actuator_ctrlrange[:, 1], jnp.float32)
+        self.observation_size = int(jax.eval_shape(
+            lambda: self._observe(self.physics.blank())).shape[-1])
+        self.render_context = None
+        if render:
+            has_skybox = any(model.tex_type[i] == mujoco.mjtTexture.mjTEXTURE_SKYBOX for i in range(model.ntex))
+            self.render_context = mjx.create_render_context(
+                mjm=model, nworld=num_worlds, cam_res=(frame_size, frame_size), render_rgb=True,
+                render_depth=False, use_textures=True, use_shadows=False, cam_active=[task.camera],
+                render_skybox=has_skybox)
+
+    @property
+    def name(self) -> str:
+        return self.task.name
+
+    def _observe(self, d: mjx.Data) -> jax.Array:
+        return jax.vmap(self.task.flat_observation)(d)
+
+    def render(self, d: mjx.Data) -> tuple[jax.Array, mjx.Data]:
+        """[N, H, W, 3] uint8 frames from the task's camera, and the data to keep."""
+        n, s = self.num_worlds, self.frame_size
+        if self.render_context is None:
+            return jnp.zeros((n, 0, 0, 3), jnp.uint8), d
+        rc = self.render_context.pytree()
+        d = mjx.refit_bvh(self.physics.mx, d, rc)
+        packed, _, d = mjx.render(self.physics.mx, d, rc)
+        packed = packed[:, : s * s]  # one active camera: its pixels come first
+        # Warp packs pixels as ABGR uint32; unpack straight to uint8 RGB.
+        rgb = jnp.stack([(packed >> 16) & 0xFF, (packed >> 8) & 0xFF, packed & 0xFF], axis=-1)
+        return rgb.astype(jnp.uint8).reshape(n, s, s, 3), d
+
+    def _repeat(self, frame: jax.Array) -> jax.Array:
+        return jnp.concatenate([frame] * self.frame_stack, axis=-1)
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def reset(self, key: jax.Array) -> EnvState:
+        key, sub = jax.random.split(key)
+        d = self.task.initialize(self.physics, sub)
+        frame, d = self.render(d)
+        obs = self._observe(d)
+        n = self.num_worlds
+        return EnvState(
+            data=d, obs=obs, pixels=self._repeat(frame), reward=jnp.zeros(n, jnp.float32),
+            done=jnp.zeros(n, bool), nan=jnp.zeros(n, bool), last_obs=obs, last_frame=frame,
+            step_count=jnp.zeros(n, jnp.int32), nan_count=jnp.zeros(n, jnp.int32), key=key)
+
+    @functools.partial(jax.jit, static_argnums=0)
+    def step(self, state: EnvState, action: jax.Array) -> EnvState:
+        phys = self.physics
+        action = jnp.clip(action.astype(jnp.float32), self.ctrl_low, self.ctrl_high)
+        before = state.data.replace(ctrl=action)
+        d = phys.forward(phys.step(before, self.task.n_substeps))
+        finite = lambda x: jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=-1)
+        nan = ~(finite(d.qpos) & finite(d.qvel) & finite(d.qacc))
+        # A diverged world keeps its pre-step data until its reset below, so no NaN
+        # reaches the renderer, the observation or the reward.
+        d = select_worlds(nan, before, d)
+        reward = jnp.where(nan, 0.0, jax.vmap(self.task.reward)(d)).astype(jnp.float32)
+        last_obs = self._observe(d)
+        last_frame, d = self.render(d)
+        step_count = state.step_count + 1
+        done = (step_count >= self.episode_steps) | nan
+        pixels = jnp.concatenate([state.pixels[..., 3:], last_frame], axis=-1)
+        stepped = state.replace(
+            data=d, obs=last_obs, pixels=pixels, reward=reward, done=done, nan=nan,
+            last_obs=last_obs, last_frame=last_frame, step_count=step_count,
+            nan_count=state.nan_count + nan.astype(jnp.int32))
+        return jax.lax.cond(jnp.any(done), self._reset_done, lambda s: s, stepped)
+
+    def _reset_done(self, s: EnvState) -> EnvState:
+        key, sub = jax.random.split(s.key)
+        fresh = self.task.initialize(self.physics, sub)
+        d = select_worlds(s.done, fresh, s.data)
+        frame, d = self.render(d)
+        w = s.done[:, None]
+        return s.replace(
+            data=d, key=key,
+            obs=jnp.where(w, self._observe(d), s.obs),
+            pixels=jnp.where(w[..., None, None], self._repeat(frame), s.pixels),
+            step_count=jnp.where(s.done, 0, s.step_count))
+
+
+def randomize_limited_and_rotational_joints(model: mujoco.MjModel, key: jax.Array,
+                                            qpos: jax.Array | None = None) -> jax.Array:
+    """JAX version of dm_control's `randomizers.randomize_limited_and_rotational_joints`.
+
+    Limited hinges and slides: uniform in range; unlimited hinges: uniform in [-pi, pi];
+    ball joints: uniform on the 3-sphere (limited ones within their angle); free joints:
+    orientation from a normalised `rand(4)` (dm_control's choice), position untouched.
+    Returns one world's qpos.
+    """
+    qpos = jnp.asarray(model.qpos0 if qpos is None else qpos, jnp.float32)
+    keys = jax.random.split(key, max(model.njnt, 1))
+    for j in range(model.njnt):
+        adr, jtype = model.jnt_qposadr[j], model.jnt_type[j]
+        lo, hi = model.jnt_range[j]
+        k = keys[j]
+        if model.jnt_limited[j]:
+            if jtype in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+                qpos = qpos.at[adr].set(jax.random.uniform(k, (), minval=lo, maxval=hi))
+            elif jtype == mujoco.mjtJoint.mjJNT_BALL:
+                ka, kb = jax.random.split(k)
+                axis = jax.random.normal(ka, (3,))
+                axis = axis / jnp.linalg.norm(axis)
+                angle = jax.random.uniform(kb, ()) * hi
+                quat = jnp.concatenate([jnp.cos(angle / 2)[None], jnp.sin(angle / 2) * axis])
+                qpos = qpos.at[adr:adr + 4].set(quat)
+        elif jtype == mujoco.mjtJoint.mjJNT_HINGE:
+            qpos = qpos.at[adr].set(jax.random.uniform(k, (), minval=-np.pi, maxval=np.pi))
+        elif jtype == mujoco.mjtJoint.mjJNT_BALL:
+            quat = jax.random.normal(k, (4,))
+            qpos = qpos.at[adr:adr + 4].set(quat / jnp.linalg.norm(quat))
+        elif jtype == mujoco.mjtJoint.mjJNT_FREE:
+            quat = jax.random.uniform(k, (4,))
+            qpos = qpos.at[adr + 3:adr + 7].set(quat / jnp.linalg.norm(quat))
+    return qpos

@@ -1,0 +1,1 @@
+"""LAIfO in JAX."""

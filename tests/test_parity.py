@@ -1,0 +1,118 @@
+"""Our JAX tasks against dm_control's own code, task by task.
+
+- reward and flat state observation at 100 states from random-action rollouts, each
+  computed from the same qpos/qvel/act/ctrl, agree within 1e-4 relative;
+- episode-start states fall inside the range of dm_control's;
+- 20 control steps of our MJX physics track MuJoCo C's `mj_step` on the same model.
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from envs import core
+from tests import dmc_reference as ref
+
+ALL_TASKS = sorted(envs.TASKS)
+N_STATES = 100
+
+# Max |qpos| deviation from MuJoCo C after 20 control steps of the same actions.
+# MJX-Warp runs in float32 while MuJoCo C runs in float64, and contacts amplify the
+# difference, so contact-rich domains get a looser bound.
+DYNAMICS_QPOS_TOL = {
+    "cheetah": 1e-2,
+}
+
+
+def _close(ours, theirs, rtol=1e-4):
+    """|ours - theirs| <= rtol * max(1, |theirs|) elementwise."""
+    return np.abs(ours - theirs) <= rtol * np.maximum(1.0, np.abs(theirs))
+
+
+@pytest.fixture(scope="module", params=ALL_TASKS)
+def task_and_physics(request):
+    task = envs.make_task(request.param)
+    return task, core.Physics(task, N_STATES)
+
+
+def test_reward_and_observation_match_dm_control(task_and_physics):
+    task, physics = task_and_physics
+    states = ref.rollout_states(task.suite, N_STATES)
+    want_reward, want_obs = ref.reference_values(task.suite, states)
+
+    @jax.jit
+    def ours(s):
+        d = physics.set_state(jnp.asarray(s["qpos"]), jnp.asarray(s["qvel"]),
+                              jnp.asarray(s["act"]) if task.model.na else None)
+        d = physics.forward(d.replace(ctrl=jnp.asarray(s["ctrl"])))
+        return jax.vmap(task.reward)(d), jax.vmap(task.flat_observation)(d)
+
+    got_reward, got_obs = map(np.asarray, ours(states))
+    assert got_obs.shape == want_obs.shape
+    bad = ~_close(got_obs, want_obs)
+    assert not bad.any(), (
+        f"{task.name}: observation differs at {bad.sum()} entries; first at (state, index) "
+        f"{np.argwhere(bad)[0]}: ours {got_obs[bad][0]} vs dm_control {want_obs[bad][0]}")
+    bad = ~_close(got_reward, want_reward)
+    assert not bad.any(), (
+        f"{task.name}: reward differs at {bad.sum()} states, e.g. ours {got_reward[bad][:3]} "
+        f"vs dm_control {want_reward[bad][:3]}")
+    # the states are diverse enough to test something
+    assert np.ptp(want_obs, axis=0).max() > 0
+
+
+def test_reset_states_inside_dm_control_ranges(task_and_physics):
+    task, physics = task_and_physics
+    ours = np.asarray(jax.jit(task.initialize, static_argnums=0)(physics, jax.random.key(3)).qpos)
+    theirs = ref.reset_states(task.suite, N_STATES)
+    lo, hi = theirs.min(0), theirs.max(0)
+    slack = 0.1 * (hi - lo) + 1e-3
+    outside = (ours < lo - slack) | (ours > hi + slack)
+    assert not outside.any(), (
+        f"{task.name}: reset qpos outside dm_control's range at coordinates "
+        f"{np.unique(np.argwhere(outside)[:, 1])}: ours [{ours.min(0)}, {ours.max(0)}] vs [{lo}, {hi}]")
+    # randomised, as dm_control's resets are
+    assert np.ptp(ours, axis=0).max() > 1e-3
+
+
+@pytest.mark.parametrize("task_name", ALL_TASKS)
+def test_dynamics_track_mujoco_c(task_name):
+    n_worlds, n_steps = 4, 20
+    task = envs.make_task(task_name)
+    model = task.model
+    physics = core.Physics(task, n_worlds)
+    states = ref.rollout_states(task.suite, n_worlds)
+    rng = np.random.default_rng(0)
+    lo, hi = model.actuator_ctrlrange.T
+    actions = rng.uniform(lo, hi, (n_steps, n_worlds, model.nu)).astype(np.float32)
+
+    want = np.zeros((n_steps, n_worlds, model.nq))
+    data = mujoco.MjData(model)
+    for w in range(n_worlds):
+        mujoco.mj_resetData(model, data)
+        data.qpos[:], data.qvel[:] = states["qpos"][w], states["qvel"][w]
+        if model.na:
+            data.act[:] = states["act"][w]
+        for t in range(n_steps):
+            data.ctrl[:] = actions[t, w]
+            mujoco.mj_step(model, data, task.n_substeps)
+            want[t, w] = data.qpos
+
+    @jax.jit
+    def ours(s, actions):
+        d = physics.set_state(jnp.asarray(s["qpos"]), jnp.asarray(s["qvel"]),
+                              jnp.asarray(s["act"]) if model.na else None)
+
+        def body(d, a):
+            d = physics.step(d.replace(ctrl=a), task.n_substeps)
+            return d, d.qpos
+
+        return jax.lax.scan(body, d, actions)[1]
+
+    got = np.asarray(ours(states, jnp.asarray(actions)))
+    tol = DYNAMICS_QPOS_TOL[task.suite[0]]
+    err = np.abs(got - want).max()
+    assert err <= tol, f"{task_name}: max |qpos - mj_step qpos| = {err:.2e} > {tol:.0e} after {n_steps} steps"
