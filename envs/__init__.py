@@ -11,7 +11,7 @@ import warp as _wp
 
 from envs.core import EPISODE_STEPS, FRAME_SIZE, FRAME_STACK, Env, EnvState, Task
 
-_wp.config.quiet = True  # Warp otherwise prints a line for every kernel it loads
+_wp.config.log_level = _wp.LOG_WARNING  # Warp otherwise prints a line per kernel it loads
 
 _DOMAINS = ("cartpole", "pendulum", "ball_in_cup", "finger", "walker", "hopper", "cheetah",
             "quadruped", "humanoid")

@@ -275,11 +275,12 @@ class Env:
         finite = lambda x: jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=-1)
         nan = ~(finite(d.qpos) & finite(d.qvel) & finite(d.qacc))
         # A diverged world keeps its pre-step data until its reset below, so no NaN
-        # reaches the renderer, the observation or the reward.
+        # reaches the renderer; its transition ends in its last finite observation.
         d = select_worlds(nan, before, d)
         reward = jnp.where(nan, 0.0, jax.vmap(self.task.reward)(d)).astype(jnp.float32)
-        last_obs = self._observe(d)
+        last_obs = jnp.where(nan[:, None], state.obs, self._observe(d))
         last_frame, d = self.render(d)
+        last_frame = jnp.where(nan[:, None, None, None], state.pixels[..., -3:], last_frame)
         step_count = state.step_count + 1
         done = (step_count >= self.episode_steps) | nan
         pixels = jnp.concatenate([state.pixels[..., 3:], last_frame], axis=-1)

@@ -35,14 +35,21 @@ def rollout_states(suite_name, n_states: int = 100, seed: int = 0):
 
 
 def reference_values(suite_name, states):
-    """dm_control's reward and flat observation at each state, after `mj_forward`."""
-    env = reference_env(suite_name)
+    """dm_control's reward and flat observation at each state, after `mj_forward`.
+
+    Uses the env `rollout_states` ran (already reset: some tasks edit the model at
+    reset, e.g. finger's hinge damping), and forwards again after `reset_context`,
+    whose own forward runs with actuation off, so that acceleration-stage sensors
+    (touch, force) see the controls as they do during an episode.
+    """
+    env = reference_env(suite_name, 0)
     physics, task = env.physics, env.task
     rewards, observations = [], []
     for i in range(len(states["qpos"])):
         with physics.reset_context():
             for k in ("qpos", "qvel", "act", "ctrl"):
                 getattr(physics.data, k)[:] = states[k][i]
+        physics.forward()
         rewards.append(task.get_reward(physics))
         obs = control.flatten_observation(task.get_observation(physics))
         observations.append(obs[control.FLAT_OBSERVATION_KEY])

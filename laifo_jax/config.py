@@ -1,0 +1,183 @@
+"""Hyperparameters of LAIfO / LAIL as one frozen, hashable dataclass.
+
+Defaults are the paper's table (Appendix "LAIfO algorithm and hyperparameters") and the
+reference code's Hydra configs (`config_folder/POMDP/config_lail.yaml`,
+`agent/lail.yaml`, `task/{easy,medium,hard}.yaml`). `Config.for_task` applies the
+per-task values of those task files. A `Config` is hashable, so it can live as a static
+field of a jitted/vmapped pytree (see `agent.AgentState`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+ALGOS = ("laifo", "lail")
+
+# Per-task settings of the reference's task/*.yaml files: which std-schedule group a task
+# belongs to (easy 100k, medium 500k, hard 2M steps) and the task-specific overrides.
+_EASY = ("cartpole_balance", "cartpole_balance_sparse", "cartpole_swingup", "cup_catch",
+         "finger_spin", "hopper_stand", "pendulum_swingup",
+         "walker_stand", "walker_walk", "walker_run")
+_MEDIUM = ("acrobot_swingup", "cartpole_swingup_sparse", "cheetah_run", "finger_turn_easy",
+           "finger_turn_hard", "hopper_hop", "quadruped_walk", "quadruped_run",
+           "reacher_easy", "reacher_hard", "reach_duplo")
+_HARD = ("humanoid_stand", "humanoid_walk", "humanoid_run",
+         "dog_stand", "dog_walk", "dog_trot", "dog_run")
+_SCHEDULE_STEPS = {"easy": 100_000, "medium": 500_000, "hard": 2_000_000}
+
+# Frame budgets of the paper (1M, 3M for the harder ones). Humanoid/dog are not in the
+# paper's tables; their budget is the reference's hard.yaml (10.1M incl. seed frames).
+_THREE_M = ("walker_run", "hopper_hop", "cheetah_run", "quadruped_walk", "quadruped_run")
+
+# Expert returns reported by the paper (normalisation and the 75%-of-expert threshold).
+EXPERT_RETURNS = {
+    "cup_catch": 980.0, "finger_spin": 932.0, "cartpole_swingup": 881.0,
+    "cartpole_balance": 990.0, "pendulum_swingup": 845.0, "walker_walk": 960.0,
+    "walker_stand": 980.0, "walker_run": 640.0, "hopper_stand": 920.0, "hopper_hop": 217.0,
+    "quadruped_walk": 970.0, "quadruped_run": 950.0, "cheetah_run": 900.0,
+}
+
+TASKS = _EASY + _MEDIUM + _HARD
+
+
+def task_settings(task_name: str) -> dict:
+    """The per-task Config overrides of the reference's task files."""
+    if task_name in _EASY:
+        group = "easy"
+    elif task_name in _MEDIUM:
+        group = "medium"
+    elif task_name in _HARD:
+        group = "hard"
+    else:
+        raise ValueError(
+            f"Config.for_task: unknown task {task_name!r}. Known tasks: {', '.join(TASKS)}. "
+            "Build Config(...) directly for another task.")
+    out = {"task_name": task_name, "stddev_duration": _SCHEDULE_STEPS[group]}
+    domain = task_name.split("_", 1)[0]
+    if domain == "walker":
+        out.update(n_step=1, batch_size=512)
+    if domain == "quadruped":
+        out["camera"] = 2
+    if group == "hard":
+        out.update(lr=8e-5, feature_dim=100, num_train_frames=10_000_000)
+    else:
+        out["num_train_frames"] = 3_000_000 if task_name in _THREE_M else 1_000_000
+    return out
+
+
+@dataclass(frozen=True)
+class Config:
+    """All hyperparameters. Units: "frames" = env steps (action repeat 1)."""
+
+    task_name: str = "cartpole_swingup"
+    algo: str = "laifo"  # "laifo": D on (z, z') ; "lail": D on (z, a), needs expert actions
+    task_reward: bool = False  # RL+V-IfO: add the n-step task reward to the imitation reward
+
+    # networks
+    feature_dim: int = 50
+    hidden_dim: int = 1024
+
+    # optimisation (Adam, torch defaults betas (0.9, 0.999), eps 1e-8)
+    lr: float = 1e-4  # actor, critic and encoder
+    discriminator_lr: float = 4e-4
+    critic_target_tau: float = 0.01
+    discount: float = 0.99
+    n_step: int = 3
+    batch_size: int = 256  # agent batch and expert batch each
+    grad_penalty: float = 10.0  # lambda of the discriminator gradient penalty
+
+    # exploration: std = linear(stddev_init -> stddev_final over stddev_duration frames)
+    stddev_init: float = 1.0
+    stddev_final: float = 0.1
+    stddev_duration: int = 100_000
+    stddev_clip: float = 0.3  # target-policy / actor-update noise clip c
+
+    # loop schedule
+    update_every: int = 2
+    seed_frames: int = 4000  # no updates before
+    num_expl_steps: int = 2000  # uniform random actions before
+    num_train_frames: int = 1_000_000
+    eval_every_frames: int = 10_000
+    num_eval_episodes: int = 10
+
+    # data
+    replay_capacity: int = 1_000_000  # stored frames (slots), all worlds together
+    num_expert_episodes: int = 100
+    frame_stack: int = 3
+    frame_size: int = 84
+    camera: int = 0
+    augment: bool = True
+    aug_pad: int = 4
+
+    def __post_init__(self):
+        def fail(name, want, fix):
+            raise ValueError(f"Config.{name}={getattr(self, name)!r}: must be {want}; {fix}.")
+
+        def is_int(v):
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        def is_num(v):
+            return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+        if self.algo not in ALGOS:
+            fail("algo", f"one of {ALGOS}", "pass algo='laifo' (frames only) or algo='lail' (frames + actions)")
+        if not isinstance(self.task_name, str) or not self.task_name:
+            fail("task_name", "a non-empty str like 'walker_walk'", "pass task_name=...")
+        for name in ("task_reward", "augment"):
+            if not isinstance(getattr(self, name), bool):
+                fail(name, "a bool", f"pass {name}=True or {name}=False")
+        positive_ints = {
+            "feature_dim": 50, "hidden_dim": 1024, "n_step": 3, "batch_size": 256,
+            "stddev_duration": 100_000, "update_every": 2, "num_train_frames": 1_000_000,
+            "eval_every_frames": 10_000, "num_eval_episodes": 10, "replay_capacity": 1_000_000,
+            "num_expert_episodes": 100, "frame_stack": 3, "frame_size": 84,
+        }
+        for name, default in positive_ints.items():
+            v = getattr(self, name)
+            if not is_int(v) or v < 1:
+                fail(name, "an int >= 1", f"pass {name}={default} (the paper's value) or another positive int")
+        for name, default in {"seed_frames": 4000, "num_expl_steps": 2000, "aug_pad": 4, "camera": 0}.items():
+            v = getattr(self, name)
+            if not is_int(v) or v < 0:
+                fail(name, "an int >= 0", f"pass {name}={default} (the paper's value)")
+        for name, default in {"lr": 1e-4, "discriminator_lr": 4e-4}.items():
+            v = getattr(self, name)
+            if not is_num(v) or not v > 0:
+                fail(name, "a float > 0", f"pass {name}={default}")
+        if not is_num(self.critic_target_tau) or not 0 < self.critic_target_tau <= 1:
+            fail("critic_target_tau", "in (0, 1]", "pass critic_target_tau=0.01")
+        if not is_num(self.discount) or not 0 < self.discount <= 1:
+            fail("discount", "in (0, 1]", "pass discount=0.99")
+        if not is_num(self.grad_penalty) or self.grad_penalty < 0:
+            fail("grad_penalty", "a float >= 0 (0 disables the penalty)", "pass grad_penalty=10.0")
+        for name, default in {"stddev_init": 1.0, "stddev_final": 0.1, "stddev_clip": 0.3}.items():
+            v = getattr(self, name)
+            if not is_num(v) or v < 0:
+                fail(name, "a float >= 0", f"pass {name}={default}")
+        if self.augment and self.aug_pad < 1:
+            fail("aug_pad", "an int >= 1 when augment=True", "pass aug_pad=4 or augment=False")
+
+    @classmethod
+    def for_task(cls, task_name: str, **overrides) -> "Config":
+        """Defaults + the reference's per-task values + `overrides` (which win).
+
+        walker_*: n_step 1, batch 512. Std schedule over 100k frames (easy), 500k (medium:
+        hopper_hop, quadruped_*, cheetah_run, ...), 2M (humanoid_*/dog_*, which also get
+        lr 8e-5 and feature_dim 100). quadruped_*: camera 2.
+        """
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ValueError(f"Config.for_task: unknown field(s) {unknown}; valid fields: {sorted(names)}.")
+        kwargs = task_settings(task_name)
+        kwargs.update(overrides)
+        return cls(**kwargs)
+
+    def replace(self, **changes) -> "Config":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def obs_shape(self) -> tuple[int, int, int]:
+        """(H, W, 3 * frame_stack) of the agent's uint8 NHWC observations."""
+        return (self.frame_size, self.frame_size, 3 * self.frame_stack)
