@@ -91,6 +91,15 @@ def disable_energy(model: mujoco.MjModel) -> mujoco.MjModel:
     return model
 
 
+def acceleration_sensor_mask(model: mujoco.MjModel) -> np.ndarray:
+    """[nsensordata] bool: the entries of acceleration-stage sensors (touch, force,
+    torque, accelerometer)."""
+    mask = np.zeros(model.nsensordata, bool)
+    for i in np.flatnonzero(model.sensor_needstage == mujoco.mjtStage.mjSTAGE_ACC):
+        mask[model.sensor_adr[i]:model.sensor_adr[i] + model.sensor_dim[i]] = True
+    return mask
+
+
 def select_worlds(mask: jax.Array, new: mjx.Data, old: mjx.Data) -> mjx.Data:
     """Per-world `where(mask, new, old)` over a batched Warp `Data`.
 
@@ -221,6 +230,7 @@ class Env:
         self.action_size = model.nu
         self.ctrl_low = jnp.asarray(model.actuator_ctrlrange[:, 0], jnp.float32)
         self.ctrl_high = jnp.asarray(model.actuator_ctrlrange[:, 1], jnp.float32)
+        self._acc_sensors = jnp.asarray(acceleration_sensor_mask(model))
         self.observation_size = int(jax.eval_shape(
             lambda: self._observe(self.physics.blank())).shape[-1])
         self.render_context = None
@@ -271,7 +281,12 @@ class Env:
         phys = self.physics
         action = jnp.clip(action.astype(jnp.float32), self.ctrl_low, self.ctrl_high)
         before = state.data.replace(ctrl=action)
-        d = phys.forward(phys.step(before, self.task.n_substeps))
+        stepped = phys.step(before, self.task.n_substeps)
+        d = phys.forward(stepped)
+        # dm_control's step ends with mj_step1: position and velocity sensors are
+        # refreshed at the new state, acceleration-stage ones keep the values of the
+        # last substep (computed before its integration), which is what mjx.step left.
+        d = d.replace(sensordata=jnp.where(self._acc_sensors, stepped.sensordata, d.sensordata))
         finite = lambda x: jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=-1)
         nan = ~(finite(d.qpos) & finite(d.qvel) & finite(d.qacc))
         # A diverged world keeps its pre-step data until its reset below, so no NaN

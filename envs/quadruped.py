@@ -1,10 +1,10 @@
 """Quadruped domain (dm_control `suite/quadruped.py`): walk and run.
 
 The observation includes acceleration-stage sensors (the IMU's accelerometer, the toe
-force/torque sensors), which depend on the constraint solve. After `Env.step` they must
-hold the last substep's values to match dm_control's episodes (see
-`acceleration_sensor_mask`); at one state they agree with MuJoCo C to float32
-precision (about 1e-4 relative at worst), the rest of the observation to 1e-6.
+force/torque sensors), which depend on the constraint solve. `Env.step` keeps the last
+substep's values for them, as dm_control's episodes do (`core.acceleration_sensor_mask`);
+at one state they agree with MuJoCo C to float32 precision (about 1e-4 relative at
+worst, on readings near zero), the rest of the observation to 1e-6.
 """
 
 import xml.etree.ElementTree as ET
@@ -177,23 +177,6 @@ def find_non_contacting_height(physics: core.Physics, quat: jax.Array, root_qpos
     k, _ = search(jnp.zeros(n, jnp.int32), coarse)
     _, d = search(jnp.maximum(k - coarse + 1, 0), 1)
     return d
-
-
-def acceleration_sensor_mask(model: mujoco.MjModel) -> np.ndarray:
-    """[nsensordata] bool: the entries of acceleration-stage sensors.
-
-    dm_control's `Physics.step` ends with `mj_step1`: position- and velocity-stage
-    sensors are refreshed at the new state, acceleration-stage ones (accelerometer,
-    force, torque, touch) keep what the last substep's `mj_step2` computed at the state
-    before its integration. MJX's `step` leaves those same values in `sensordata`, and a
-    forward pass after it overwrites them, so a faithful env step keeps them:
-    `d = d.replace(sensordata=jnp.where(mask, stepped.sensordata, forward(stepped).sensordata))`.
-    Generic (not quadruped-specific): a candidate for `core.Env.step`.
-    """
-    mask = np.zeros(model.nsensordata, bool)
-    for i in np.flatnonzero(model.sensor_needstage == mujoco.mjtStage.mjSTAGE_ACC):
-        mask[model.sensor_adr[i]:model.sensor_adr[i] + model.sensor_dim[i]] = True
-    return mask
 
 
 class Walk(Move):

@@ -79,8 +79,12 @@ def discriminator_input_dim(config: Config, action_dim: int) -> int:
     return 2 * config.feature_dim if config.algo == "laifo" else config.feature_dim + action_dim
 
 
-def init(config: Config, key: jax.Array, obs_shape=None, action_dim: int = 1) -> AgentState:
-    """Fresh parameters and optimiser states. obs_shape (H, W, 3*frame_stack), NHWC."""
+def init(config: Config, key: jax.Array, obs_shape, action_dim: int) -> AgentState:
+    """Fresh parameters and optimiser states.
+
+    obs_shape: (H, W, 3*frame_stack) NHWC (None: config.obs_shape); action_dim: A.
+    The critic target starts as a copy of the critic.
+    """
     obs_shape = tuple(config.obs_shape if obs_shape is None else obs_shape)
     if len(obs_shape) != 3 or obs_shape[-1] != 3 * config.frame_stack:
         raise ValueError(f"init: obs_shape must be (H, W, 3*frame_stack) = (H, W, {3 * config.frame_stack}), "
