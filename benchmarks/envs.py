@@ -17,11 +17,13 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
-
-import envs
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+# Run as a script, this file's folder comes first on sys.path and its own name would
+# shadow the `envs` package; look in the repository root instead.
+sys.path[:] = [str(ROOT)] + [p for p in sys.path if pathlib.Path(p or ".").resolve() != ROOT / "benchmarks"]
+
+import envs  # noqa: E402
 
 
 def device_name() -> str:

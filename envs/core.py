@@ -138,6 +138,13 @@ class Physics:
         updates = {k: v for k, v in (("qpos", qpos), ("qvel", qvel), ("act", act)) if v is not None}
         return d.replace(**updates)
 
+    def randomized_joints(self, key: jax.Array) -> mjx.Data:
+        """Fresh data, each world's joints drawn by dm_control's
+        `randomize_limited_and_rotational_joints`, at rest (not forwarded)."""
+        keys = jax.random.split(key, self.num_worlds)
+        qpos = jax.vmap(lambda k: randomize_limited_and_rotational_joints(self.model, k))(keys)
+        return self.set_state(qpos=qpos)
+
     def forward(self, d: mjx.Data) -> mjx.Data:
         return jax.vmap(mjx.forward, in_axes=(None, 0))(self.mx, d)
 

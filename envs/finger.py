@@ -1,6 +1,5 @@
 """Finger domain (dm_control `suite/finger.py`): spin."""
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -49,10 +48,7 @@ class Spin(core.Task):
     def initialize(self, physics, key):
         # dm_control's _set_random_joint_angles: randomize limited and rotational joints
         # until the finger touches nothing; everything starts at rest.
-        n = physics.num_worlds
-        randomize = jax.vmap(lambda k: core.randomize_limited_and_rotational_joints(self.model, k))
-        propose = lambda k: physics.set_state(qpos=randomize(jax.random.split(k, n)))
-        return physics.sample_without_contact(key, propose)
+        return physics.sample_without_contact(key, physics.randomized_joints)
 
     # dm_control's Physics helpers
     def touch(self, data):

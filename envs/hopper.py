@@ -1,6 +1,5 @@
 """Hopper domain (dm_control `suite/hopper.py`): stand, hop."""
 
-import jax
 import jax.numpy as jnp
 import mujoco
 
@@ -38,9 +37,7 @@ class Hopper(core.Task):
     def initialize(self, physics, key):
         # dm_control: randomize_limited_and_rotational_joints, then forward; no settling
         # and no penetration check.
-        keys = jax.random.split(key, physics.num_worlds)
-        qpos = jax.vmap(lambda k: core.randomize_limited_and_rotational_joints(self.model, k))(keys)
-        return physics.forward(physics.set_state(qpos=qpos))
+        return physics.forward(physics.randomized_joints(key))
 
     # dm_control's hopper `Physics` helpers, on one world's data.
     def height(self, data):

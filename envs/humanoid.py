@@ -11,7 +11,6 @@ then points another way, so trajectories drift apart (max |qpos| error 0.4 after
 steps in tests/test_parity.py; 7e-5 on the same states with elliptic cones).
 """
 
-import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -51,13 +50,7 @@ class _Humanoid(core.Task):
     def initialize(self, physics, key):
         # dm_control resamples a random configuration until it is contact-free
         # (`while penetrating:` with `physics.data.ncon > 0`); qvel stays zero.
-        def propose(k):
-            keys = jax.random.split(k, physics.num_worlds)
-            randomize = lambda kk: core.randomize_limited_and_rotational_joints(self.model, kk)
-            qpos = jax.vmap(randomize)(keys)
-            return physics.set_state(qpos=qpos)
-
-        return physics.sample_without_contact(key, propose)
+        return physics.sample_without_contact(key, physics.randomized_joints)
 
     # dm_control's humanoid Physics helpers.
     def torso_upright(self, data):

@@ -1,6 +1,5 @@
 """Planar walker domain (dm_control `suite/walker.py`): stand, walk, run."""
 
-import jax
 import mujoco
 
 from envs import core, rewards
@@ -36,9 +35,7 @@ class PlanarWalker(core.Task):
     def initialize(self, physics, key):
         # dm_control: randomize_limited_and_rotational_joints, then forward; no settling
         # and no penetration check.
-        keys = jax.random.split(key, physics.num_worlds)
-        qpos = jax.vmap(lambda k: core.randomize_limited_and_rotational_joints(self.model, k))(keys)
-        return physics.forward(physics.set_state(qpos=qpos))
+        return physics.forward(physics.randomized_joints(key))
 
     # dm_control's walker `Physics` helpers, on one world's data.
     def torso_upright(self, data):

@@ -1,6 +1,6 @@
-"""GPU smoke run at the paper's sizes (not a pytest file): memory and step times.
+"""GPU run of the agent pieces at the paper's sizes: memory and step times.
 
-    python tests/gpu_smoke.py [num_worlds]
+    python benchmarks/agent_update.py [num_worlds]
 
 1M-slot replay (21 GB), 100 expert episodes of 1000 steps (2.1 GB), batch 256,
 hidden 1024: times `replay.add` (donated), `replay.sample`, `update` and a 2-seed vmap.
