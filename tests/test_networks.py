@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from laifo_jax import augment
-from laifo_jax.networks import Actor, ConvNet, Critic, Discriminator, Encoder
+from laifo_jax.networks import Actor, Critic, Discriminator, Encoder
 
 B, A = 2, 6
 
