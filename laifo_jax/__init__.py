@@ -24,11 +24,14 @@ Example::
                             lj.replay.expert_sample(expert, k2, cfg.batch_size), k3, step=frame)
 
 Many seeds at once: `jax.vmap(lambda k: lj.init(cfg, k, cfg.obs_shape, 6))(keys)` and
-`jax.vmap(lj.update)(states, agent_batches, expert_batches, keys)`.
+`jax.vmap(lj.update)(states, agent_batches, expert_batches, keys)`. The whole on-device
+loop, seeds and sweeps as vmapped lanes: `laifo_jax.loop` (`Trainer`, `train`), which
+`train.py` drives; `laifo_jax.rollout` records episodes of a policy as expert data and
+`laifo_jax.policy` saves and loads trained policies.
 """
 
 from laifo_jax import augment, distributions, expert_data, losses, networks, replay
-from laifo_jax.agent import (ActorBatch, AgentState, CriticBatch, DiscriminatorBatch, act,
+from laifo_jax.agent import (SWEEPABLE, ActorBatch, AgentState, CriticBatch, DiscriminatorBatch, act,
                              actor_step, critic_step, discriminator_step, imitation_reward, init,
                              random_action, target_update, update)
 from laifo_jax.augment import random_shift
@@ -39,7 +42,7 @@ from laifo_jax.networks import Actor, Critic, Discriminator, Encoder, Networks
 from laifo_jax.replay import (ExpertBuffer, ExpertTransition, ReplayBuffer, Transition)
 
 __all__ = [
-    "Config", "TASKS", "EXPERT_RETURNS",
+    "Config", "TASKS", "EXPERT_RETURNS", "SWEEPABLE",
     "AgentState", "init", "act", "update", "random_action",
     "discriminator_step", "critic_step", "actor_step", "target_update", "imitation_reward",
     "DiscriminatorBatch", "CriticBatch", "ActorBatch",

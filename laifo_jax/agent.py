@@ -20,6 +20,12 @@ carried as a static field of `AgentState`, so `jax.jit(update)` and
     `obs.detach()`), against the updated critic: -min(Q1, Q2)(z, actor(z) + clipped noise);
  6. soft target update of the critic (tau).
 
+On states (`Config.observation="states"`) the encoder is the identity and there is no
+augmentation: DAC (algo "lail") and DACfO (algo "laifo"). algo "rl" skips steps 1-3 and
+learns from the n-step task reward alone (the state-based expert; DrQ-v2 on pixels).
+Learning rates, the gradient penalty and tau are read from `state.hparams` (arrays), so
+vmapped lanes may hold different values of them (a sweep).
+
 The exploration std follows the schedule of the env step: `update(..., step=frames)`;
 without `step` it is `seed_frames + state.step * update_every`, the env step of the
 state.step-th update in the reference's single-env loop.
@@ -57,6 +63,7 @@ class AgentState:
     critic_opt: optax.OptState
     discriminator_opt: optax.OptState
     step: jax.Array  # int32: updates done so far
+    hparams: dict  # the sweepable values of `SWEEPABLE` as float32 scalars (one per vmap lane)
     config: Config = struct.field(pytree_node=False)
     action_dim: int = struct.field(pytree_node=False)
 
@@ -65,49 +72,58 @@ class AgentState:
         return Networks.from_config(self.config, self.action_dim)
 
 
-def optimizers(config: Config) -> dict[str, optax.GradientTransformation]:
-    """Adam for each network (torch defaults: betas 0.9/0.999, eps 1e-8)."""
-    return {
-        "encoder": optax.adam(config.lr),
-        "actor": optax.adam(config.lr),
-        "critic": optax.adam(config.lr),
-        "discriminator": optax.adam(config.discriminator_lr),
-    }
+# Hyperparameters read from `AgentState.hparams` rather than the static config, so that
+# vmapped lanes can hold different values (a sweep in one compiled program).
+SWEEPABLE = ("lr", "discriminator_lr", "grad_penalty", "critic_target_tau")
+
+# Adam's moment estimates (torch defaults: betas 0.9/0.999, eps 1e-8); the learning rate
+# is applied in `_apply_updates` from `hparams`, which makes it a traced, sweepable value.
+_ADAM = optax.scale_by_adam(b1=0.9, b2=0.999, eps=1e-8)
 
 
-def discriminator_input_dim(config: Config, action_dim: int) -> int:
-    return 2 * config.feature_dim if config.algo == "laifo" else config.feature_dim + action_dim
+def default_hparams(config: Config) -> dict:
+    return {name: jnp.asarray(getattr(config, name), jnp.float32) for name in SWEEPABLE}
+
+
+def discriminator_input_dim(feature_dim: int, config: Config, action_dim: int) -> int:
+    return 2 * feature_dim if config.algo == "laifo" else feature_dim + action_dim
 
 
 def init(config: Config, key: jax.Array, obs_shape, action_dim: int) -> AgentState:
     """Fresh parameters and optimiser states.
 
-    obs_shape: (H, W, 3*frame_stack) NHWC (None: config.obs_shape); action_dim: A.
-    The critic target starts as a copy of the critic.
+    obs_shape: (H, W, 3*frame_stack) NHWC (None: config.obs_shape), or (S,) with
+    observation="states"; action_dim: A. The critic target starts as a copy of the critic.
+    With algo="rl" the discriminator is a 1-input placeholder that no step touches.
     """
-    obs_shape = tuple(config.obs_shape if obs_shape is None else obs_shape)
-    if len(obs_shape) != 3 or obs_shape[-1] != 3 * config.frame_stack:
+    states = config.observation == "states"
+    obs_shape = tuple(config.obs_shape if obs_shape is None and not states else obs_shape)
+    if states:
+        if len(obs_shape) != 1:
+            raise ValueError(f"init: with observation='states' obs_shape must be (state_dim,), got {obs_shape}.")
+    elif len(obs_shape) != 3 or obs_shape[-1] != 3 * config.frame_stack:
         raise ValueError(f"init: obs_shape must be (H, W, 3*frame_stack) = (H, W, {3 * config.frame_stack}), "
                          f"got {obs_shape}; pass obs_shape=config.obs_shape or fix Config.frame_stack.")
     if not isinstance(action_dim, int) or action_dim < 1:
         raise ValueError(f"init: action_dim must be an int >= 1, got {action_dim!r}.")
     nets = Networks.from_config(config, action_dim)
     k_enc, k_actor, k_critic, k_disc = jax.random.split(key, 4)
-    z = jnp.zeros((1, config.feature_dim), jnp.float32)
+    feature_dim = obs_shape[0] if states else config.feature_dim
+    z = jnp.zeros((1, feature_dim), jnp.float32)
     a = jnp.zeros((1, action_dim), jnp.float32)
+    d_in = 1 if config.algo == "rl" else discriminator_input_dim(feature_dim, config, action_dim)
     params = {
-        "encoder": nets.encoder.init(k_enc, jnp.zeros((1, *obs_shape), jnp.uint8)),
+        "encoder": nets.encoder.init(k_enc, jnp.zeros((1, *obs_shape), jnp.float32 if states else jnp.uint8)),
         "actor": nets.actor.init(k_actor, z),
         "critic": nets.critic.init(k_critic, z, a),
-        "discriminator": nets.discriminator.init(
-            k_disc, jnp.zeros((1, discriminator_input_dim(config, action_dim)), jnp.float32)),
+        "discriminator": nets.discriminator.init(k_disc, jnp.zeros((1, d_in), jnp.float32)),
     }
-    txs = optimizers(config)
     return AgentState(
         **params,
         critic_target=jax.tree_util.tree_map(jnp.array, params["critic"]),
-        **{f"{name}_opt": txs[name].init(p) for name, p in params.items()},
-        step=jnp.zeros((), jnp.int32), config=config, action_dim=action_dim)
+        **{f"{name}_opt": _ADAM.init(p) for name, p in params.items()},
+        step=jnp.zeros((), jnp.int32), hparams=default_hparams(config), config=config,
+        action_dim=action_dim)
 
 
 def random_action(key: jax.Array, shape) -> jax.Array:
@@ -156,14 +172,15 @@ class ActorBatch(NamedTuple):
     std: jax.Array  # ()
 
 
-def _apply_updates(tx, grads, opt_state, params):
-    updates, opt_state = tx.update(grads, opt_state, params)
-    return optax.apply_updates(params, updates), opt_state
+def _apply_updates(grads, opt_state, params, lr):
+    """One Adam step (== optax.adam(lr)) with a possibly traced learning rate."""
+    updates, opt_state = _ADAM.update(grads, opt_state, params)
+    return jax.tree_util.tree_map(lambda p, u: p - lr * u, params, updates), opt_state
 
 
 def discriminator_step(state: AgentState, batch: DiscriminatorBatch, key: jax.Array):
     """One Adam step of D on BCE + gradient penalty; only D and its optimiser change."""
-    cfg, nets = state.config, state.networks
+    nets = state.networks
     agent_x = jax.lax.stop_gradient(batch.agent)
     expert_x = jax.lax.stop_gradient(batch.expert)
     if agent_x.shape != expert_x.shape:
@@ -173,11 +190,12 @@ def discriminator_step(state: AgentState, batch: DiscriminatorBatch, key: jax.Ar
 
     def loss_fn(params):
         logit_fn = lambda x: nets.discriminator.apply(params, x)
-        return losses.discriminator_loss(logit_fn, agent_x, expert_x, alpha, cfg.grad_penalty)
+        return losses.discriminator_loss(logit_fn, agent_x, expert_x, alpha,
+                                         state.hparams["grad_penalty"])
 
     grads, metrics = jax.grad(loss_fn, has_aux=True)(state.discriminator)
-    params, opt = _apply_updates(optimizers(cfg)["discriminator"], grads, state.discriminator_opt,
-                                 state.discriminator)
+    params, opt = _apply_updates(grads, state.discriminator_opt, state.discriminator,
+                                 state.hparams["discriminator_lr"])
     return state.replace(discriminator=params, discriminator_opt=opt), metrics
 
 
@@ -196,9 +214,9 @@ def _critic_update(state: AgentState, batch: CriticBatch, key: jax.Array):
 
     (loss, (z, q1, q2)), (g_enc, g_critic) = jax.value_and_grad(
         loss_fn, argnums=(0, 1), has_aux=True)(state.encoder, state.critic)
-    txs = optimizers(cfg)
-    encoder, encoder_opt = _apply_updates(txs["encoder"], g_enc, state.encoder_opt, state.encoder)
-    critic, critic_opt = _apply_updates(txs["critic"], g_critic, state.critic_opt, state.critic)
+    lr = state.hparams["lr"]
+    encoder, encoder_opt = _apply_updates(g_enc, state.encoder_opt, state.encoder, lr)
+    critic, critic_opt = _apply_updates(g_critic, state.critic_opt, state.critic, lr)
     metrics = {"critic_loss": loss, "critic_q1": jnp.mean(q1), "critic_q2": jnp.mean(q2),
                "critic_target_q": jnp.mean(target)}
     state = state.replace(encoder=encoder, encoder_opt=encoder_opt, critic=critic, critic_opt=critic_opt)
@@ -223,7 +241,7 @@ def actor_step(state: AgentState, batch: ActorBatch, key: jax.Array):
         return losses.actor_loss(q1, q2), (mu, action)
 
     (loss, (mu, action)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.actor)
-    params, opt = _apply_updates(optimizers(cfg)["actor"], grads, state.actor_opt, state.actor)
+    params, opt = _apply_updates(grads, state.actor_opt, state.actor, state.hparams["lr"])
     metrics = {
         "actor_loss": loss,
         "actor_logprob": jnp.mean(jnp.sum(normal_log_prob(action, mu, batch.std), axis=-1)),
@@ -235,7 +253,7 @@ def actor_step(state: AgentState, batch: ActorBatch, key: jax.Array):
 def target_update(state: AgentState) -> AgentState:
     """critic_target <- tau * critic + (1 - tau) * critic_target."""
     return state.replace(critic_target=losses.soft_update(
-        state.critic_target, state.critic, state.config.critic_target_tau))
+        state.critic_target, state.critic, state.hparams["critic_target_tau"]))
 
 
 def imitation_reward(state: AgentState, z: jax.Array, next_z: jax.Array,
@@ -250,18 +268,23 @@ def imitation_reward(state: AgentState, z: jax.Array, next_z: jax.Array,
 # The fused update
 
 
-def update(state: AgentState, agent_batch: Transition, expert_batch: ExpertTransition,
+def update(state: AgentState, agent_batch: Transition, expert_batch: Optional[ExpertTransition],
            key: jax.Array, step=None):
-    """One LAIfO/LAIL update (see the module docstring). Returns (state, metrics)."""
+    """One LAIfO/LAIL update (see the module docstring). Returns (state, metrics).
+
+    With algo="rl" there is no discriminator: `expert_batch` may be None and the critic
+    learns from the n-step task reward alone.
+    """
     cfg, nets = state.config, state.networks
-    lail = cfg.algo == "lail"
-    if lail and expert_batch.action is None:
-        raise ValueError("update: algo='lail' needs expert actions, but the expert batch has none; "
-                         "load expert data with actions or use algo='laifo'.")
-    b = agent_batch.obs.shape[0]
-    if expert_batch.obs.shape[0] != b:
-        raise ValueError(f"update: agent batch {b} and expert batch {expert_batch.obs.shape[0]} "
-                         "must have the same size (the gradient penalty pairs them up).")
+    lail, rl = cfg.algo == "lail", cfg.algo == "rl"
+    if not rl:
+        if lail and expert_batch.action is None:
+            raise ValueError("update: algo='lail' needs expert actions, but the expert batch has none; "
+                             "load expert data with actions or use algo='laifo'.")
+        b = agent_batch.obs.shape[0]
+        if expert_batch.obs.shape[0] != b:
+            raise ValueError(f"update: agent batch {b} and expert batch {expert_batch.obs.shape[0]} "
+                             "must have the same size (the gradient penalty pairs them up).")
     if step is None:
         step = cfg.seed_frames + state.step * cfg.update_every
     std = stddev(cfg, step)
@@ -276,26 +299,31 @@ def update(state: AgentState, agent_batch: Transition, expert_batch: ExpertTrans
         z = nets.encoder.apply(state.encoder, jnp.concatenate(stacks, axis=0))
         return jnp.split(jax.lax.stop_gradient(z), len(stacks), axis=0)
 
-    # 1-2. discriminator
-    if lail:
-        z_a, z_e = encode(aug(agent_batch.obs), aug(expert_batch.obs))
-        zn_a = zn_e = None
+    metrics = {}
+    if rl:
+        reward = agent_batch.reward
     else:
-        z_a, zn_a, z_e, zn_e = encode(aug(agent_batch.obs), aug(agent_batch.next_obs),
-                                      aug(expert_batch.obs), aug(expert_batch.next_obs))
-    d_batch = DiscriminatorBatch(
-        agent=losses.discriminator_input(cfg.algo, z_a, zn_a, agent_batch.action),
-        expert=losses.discriminator_input(cfg.algo, z_e, zn_e, expert_batch.action))
-    state, metrics = discriminator_step(state, d_batch, next(keys))
+        # 1-2. discriminator
+        if lail:
+            z_a, z_e = encode(aug(agent_batch.obs), aug(expert_batch.obs))
+            zn_a = zn_e = None
+        else:
+            z_a, zn_a, z_e, zn_e = encode(aug(agent_batch.obs), aug(agent_batch.next_obs),
+                                          aug(expert_batch.obs), aug(expert_batch.next_obs))
+        d_batch = DiscriminatorBatch(
+            agent=losses.discriminator_input(cfg.algo, z_a, zn_a, agent_batch.action),
+            expert=losses.discriminator_input(cfg.algo, z_e, zn_e, expert_batch.action))
+        state, metrics = discriminator_step(state, d_batch, next(keys))
 
-    # 3. reward from the updated discriminator on freshly augmented agent stacks
-    if lail:
-        (r_z,) = encode(aug(agent_batch.obs))
-        r_zn = None
-    else:
-        r_z, r_zn = encode(aug(agent_batch.obs), aug(agent_batch.next_obs))
-    reward_d = imitation_reward(state, r_z, r_zn, agent_batch.action)
-    reward = reward_d + agent_batch.reward if cfg.task_reward else reward_d
+        # 3. reward from the updated discriminator on freshly augmented agent stacks
+        if lail:
+            (r_z,) = encode(aug(agent_batch.obs))
+            r_zn = None
+        else:
+            r_z, r_zn = encode(aug(agent_batch.obs), aug(agent_batch.next_obs))
+        reward_d = imitation_reward(state, r_z, r_zn, agent_batch.action)
+        reward = reward_d + agent_batch.reward if cfg.task_reward else reward_d
+        metrics["imitation_reward"] = jnp.mean(reward_d)
 
     # 4. critic + encoder
     c_batch = CriticBatch(obs=aug(agent_batch.obs), action=agent_batch.action, reward=reward,
@@ -308,6 +336,5 @@ def update(state: AgentState, agent_batch: Transition, expert_batch: ExpertTrans
 
     metrics.update(m_critic)
     metrics.update(m_actor)
-    metrics.update({"imitation_reward": jnp.mean(reward_d), "batch_reward": jnp.mean(agent_batch.reward),
-                    "stddev": std})
+    metrics.update({"batch_reward": jnp.mean(agent_batch.reward), "stddev": std})
     return state.replace(step=state.step + 1), metrics

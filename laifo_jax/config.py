@@ -12,7 +12,10 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-ALGOS = ("laifo", "lail")
+# What the discriminator sees: (z, z') for "laifo", (z, a) for "lail"; "rl" has no
+# discriminator and learns from the task reward alone (the state-based expert, DrQ-v2).
+ALGOS = ("laifo", "lail", "rl")
+OBSERVATIONS = ("pixels", "states")
 
 # Per-task settings of the reference's task/*.yaml files: which std-schedule group a task
 # belongs to (easy 100k, medium 500k, hard 2M steps) and the task-specific overrides.
@@ -71,8 +74,9 @@ class Config:
     """All hyperparameters. Units: "frames" = env steps (action repeat 1)."""
 
     task_name: str = "cartpole_swingup"
-    algo: str = "laifo"  # "laifo": D on (z, z') ; "lail": D on (z, a), needs expert actions
-    task_reward: bool = False  # RL+V-IfO: add the n-step task reward to the imitation reward
+    algo: str = "laifo"  # "laifo": D on (z, z') ; "lail": D on (z, a), needs expert actions; "rl"
+    observation: str = "pixels"  # "pixels": frame stacks + conv encoder; "states": z = state (DAC/DACfO)
+    task_reward: bool = False  # RL+V-IfO: add the n-step task reward to the imitation reward ("rl": always)
 
     # networks
     feature_dim: int = 50
@@ -100,6 +104,8 @@ class Config:
     num_train_frames: int = 1_000_000
     eval_every_frames: int = 10_000
     num_eval_episodes: int = 10
+    num_worlds: int = 1  # envs per seed; each env step gives num_worlds frames
+    episode_steps: int = 1000  # dm_control's time limit (1000 control steps)
 
     # data
     replay_capacity: int = 1_000_000  # stored frames (slots), all worlds together
@@ -122,6 +128,8 @@ class Config:
 
         if self.algo not in ALGOS:
             fail("algo", f"one of {ALGOS}", "pass algo='laifo' (frames only) or algo='lail' (frames + actions)")
+        if self.observation not in OBSERVATIONS:
+            fail("observation", f"one of {OBSERVATIONS}", "pass observation='pixels' or 'states'")
         if not isinstance(self.task_name, str) or not self.task_name:
             fail("task_name", "a non-empty str like 'walker_walk'", "pass task_name=...")
         for name in ("task_reward", "augment"):
@@ -130,7 +138,8 @@ class Config:
         positive_ints = {
             "feature_dim": 50, "hidden_dim": 1024, "n_step": 3, "batch_size": 256,
             "stddev_duration": 100_000, "update_every": 2, "num_train_frames": 1_000_000,
-            "eval_every_frames": 10_000, "num_eval_episodes": 10, "replay_capacity": 1_000_000,
+            "eval_every_frames": 10_000, "num_eval_episodes": 10, "num_worlds": 1,
+            "episode_steps": 1000, "replay_capacity": 1_000_000,
             "num_expert_episodes": 100, "frame_stack": 3, "frame_size": 84,
         }
         for name, default in positive_ints.items():
@@ -155,6 +164,13 @@ class Config:
             v = getattr(self, name)
             if not is_num(v) or v < 0:
                 fail(name, "a float >= 0", f"pass {name}={default}")
+        w, ue = self.num_worlds, self.update_every
+        if w % ue and ue % w:
+            fail("num_worlds", f"a multiple or a divisor of update_every={ue} (so that updates "
+                 "stay one per update_every frames)", f"pass num_worlds={ue * max(w // ue, 1)}")
+        if self.observation == "states" and (self.augment or self.frame_stack != 1):
+            fail("observation", "'pixels' when augment=True or frame_stack > 1 (shifts and stacks are "
+                 "for frames)", "pass augment=False and frame_stack=1 with observation='states'")
         if self.augment and self.aug_pad < 1:
             fail("aug_pad", "an int >= 1 when augment=True", "pass aug_pad=4 or augment=False")
 
@@ -179,5 +195,14 @@ class Config:
 
     @property
     def obs_shape(self) -> tuple[int, int, int]:
-        """(H, W, 3 * frame_stack) of the agent's uint8 NHWC observations."""
+        """(H, W, 3 * frame_stack) of the agent's uint8 NHWC observations (pixels only)."""
+        if self.observation != "pixels":
+            raise ValueError("Config.obs_shape is the pixel shape; with observation='states' the "
+                             "shape is the env's (observation_size,).")
         return (self.frame_size, self.frame_size, 3 * self.frame_stack)
+
+    @classmethod
+    def for_states(cls, task_name: str, **overrides) -> "Config":
+        """`for_task` on flat states: identity encoder, no augmentation, no stacking."""
+        return cls.for_task(task_name, **{"observation": "states", "augment": False, "frame_stack": 1,
+                                          **overrides})

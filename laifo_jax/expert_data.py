@@ -11,6 +11,8 @@ Format (version 1), keys of a NumPy .npz archive (no pickled objects):
     task          str  (0-d array)           e.g. "walker_walk"
     frame_size    int  (0-d array)           84
     camera        int  (0-d array)           camera id the frames were rendered from
+    policy        str  (0-d array)           optional: what produced the episodes, e.g.
+                                             "random" (a smoke-test stand-in, not an expert)
     format_version int (0-d array)           1
 
 `save_expert_data` validates first and writes atomically (temporary file in the target
@@ -23,11 +25,12 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 import zipfile
 from typing import Optional
 
 import numpy as np
+
+from laifo_jax.atomic import write_atomic
 
 FORMAT_VERSION = 1
 _REGENERATE = "re-collect the expert data (or restore the file from a backup)"
@@ -49,6 +52,7 @@ class ExpertData:
     actions: Optional[np.ndarray] = None  # float32 [E, T, A]
     rewards: Optional[np.ndarray] = None  # float32 [E, T]
     states: Optional[np.ndarray] = None  # float32 [E, T+1, S]
+    policy: str = "unknown"  # what produced the episodes ("random" is not an expert)
 
     @property
     def num_episodes(self) -> int:
@@ -122,6 +126,7 @@ def validate(arrays: dict, source: str = "expert data", task: Optional[str] = No
     stored_task = _scalar(arrays, "task", "str", source)
     stored_size = _scalar(arrays, "frame_size", "int", source)
     camera = _scalar(arrays, "camera", "int", source)
+    policy = _scalar(arrays, "policy", "str", source) if "policy" in arrays else "unknown"
     if (h, w) != (stored_size, stored_size):
         raise ExpertDataError(f"{source}: frames are {h}x{w} but frame_size says {stored_size}; "
                               f"{_REGENERATE}.")
@@ -140,7 +145,7 @@ def validate(arrays: dict, source: str = "expert data", task: Optional[str] = No
         raise ExpertDataError(f"{source}: has no 'actions', which LAIL (algo='lail') needs; "
                               f"use algo='laifo' or collect expert data with actions.")
     return ExpertData(frames=frames, task=stored_task, camera=camera, actions=actions,
-                      rewards=rewards, states=states)
+                      rewards=rewards, states=states, policy=policy)
 
 
 def _to_arrays(data: ExpertData) -> dict:
@@ -150,6 +155,7 @@ def _to_arrays(data: ExpertData) -> dict:
         "frame_size": np.array(int(np.shape(data.frames)[2]) if np.ndim(data.frames) == 5 else -1, np.int64),
         "camera": np.array(int(data.camera), np.int64),
         "format_version": np.array(FORMAT_VERSION, np.int64),
+        "policy": np.array(str(data.policy)),
     }
     for key in ("actions", "rewards", "states"):
         v = getattr(data, key)
@@ -164,27 +170,7 @@ def save_expert_data(path, data: ExpertData, compress: bool = False) -> None:
     path = os.fspath(path)
     arrays = _to_arrays(data)
     validate(arrays, source=f"save_expert_data({path!r})")
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            (np.savez_compressed if compress else np.savez)(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    try:  # make the rename durable
-        dfd = os.open(directory, os.O_RDONLY)
-        try:
-            os.fsync(dfd)
-        finally:
-            os.close(dfd)
-    except OSError:
-        pass
+    write_atomic(path, lambda f: (np.savez_compressed if compress else np.savez)(f, **arrays))
 
 
 def load_expert_data(path, task: Optional[str] = None, frame_size: Optional[int] = None,

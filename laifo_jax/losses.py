@@ -76,7 +76,9 @@ def discriminator_loss(logit_fn: Callable[[jax.Array], jax.Array], agent_x: jax.
     agent_logits = logit_fn(agent_x)
     expert_logits = logit_fn(expert_x)
     bce, expert_bce, agent_bce = bce_loss(expert_logits, agent_logits)
-    gp = gradient_penalty(logit_fn, agent_x, expert_x, alpha, lam) if lam else jnp.zeros(())
+    # A Python 0 skips the penalty; a traced lam (a swept value) always computes it.
+    skip = isinstance(lam, (int, float)) and lam == 0
+    gp = jnp.zeros(()) if skip else gradient_penalty(logit_fn, agent_x, expert_x, alpha, lam)
     loss = bce + gp
     return loss, {
         "discriminator_loss": loss,

@@ -6,6 +6,8 @@
   In the LAIfO reference the trunk is part of the *shared* encoder (unlike DrQ-v2,
   where actor and critic each own a trunk): z = phi(x) is a `feature_dim` vector and
   actor, critic and discriminator all read that same z. We follow the reference.
+  On states (`Config.observation="states"`: DAC, DACfO, the expert) the encoder is
+  the identity, z = s, as DAC/DACfO on fully observable states.
 - `Actor`: MLP 1024-1024 -> tanh mean.
 - `Critic`: two independent Q MLPs 1024-1024-1 on [z, a].
 - `Discriminator`: MLP 1024-1024-1 logit on [z, z'] (LAIfO) or [z, a] (LAIL).
@@ -76,6 +78,14 @@ class Encoder(nn.Module):
         return self.trunk(h.reshape(h.shape[0], -1))
 
 
+class StateEncoder(nn.Module):
+    """Identity on flat state observations (DAC / DACfO / the state-based expert): z = s."""
+
+    @nn.compact
+    def __call__(self, obs):
+        return obs.astype(jnp.float32)
+
+
 class MLP(nn.Module):
     """Linear-ReLU-Linear-ReLU-Linear (the reference's 2-hidden-layer heads)."""
 
@@ -126,12 +136,12 @@ class Discriminator(nn.Module):
 class Networks:
     """The four modules of one agent, built from a Config and the action size."""
 
-    def __init__(self, feature_dim: int, hidden_dim: int, action_dim: int):
-        self.encoder = Encoder(feature_dim)
+    def __init__(self, feature_dim: int, hidden_dim: int, action_dim: int, observation: str = "pixels"):
+        self.encoder = Encoder(feature_dim) if observation == "pixels" else StateEncoder()
         self.actor = Actor(action_dim, hidden_dim)
         self.critic = Critic(hidden_dim)
         self.discriminator = Discriminator(hidden_dim)
 
     @classmethod
     def from_config(cls, config, action_dim: int) -> "Networks":
-        return cls(config.feature_dim, config.hidden_dim, action_dim)
+        return cls(config.feature_dim, config.hidden_dim, action_dim, config.observation)

@@ -54,6 +54,10 @@ picks exactly-uniform indices. The discount is always gamma^n: dm_control tasks 
 by the time limit, which is a truncation (the reference bootstraps through it too).
 Capacity counts slots, so an episode of L steps takes L+1 slots.
 
+State buffers (DAC / DACfO / the state-based expert) store the flat state observation
+[S] float32 in place of the frame (`create(..., frame_shape=(S,))`, frame_stack 1);
+everything else is the same.
+
 Expert buffer (`ExpertBuffer`)
 ------------------------------
 Built from arrays `frames` uint8 [E, L+1, H, W, 3] (frame 0 = reset frame) and optional
@@ -97,21 +101,24 @@ class ReplayBuffer:
     frame_stack: int = struct.field(pytree_node=False, default=3)
     n_step: int = struct.field(pytree_node=False, default=3)
     discount: float = struct.field(pytree_node=False, default=0.99)
+    frame_ndim: int = struct.field(pytree_node=False, default=3)  # 3: [H, W, C] images; 1: [S] states
 
     @property
     def num_worlds(self) -> int:
-        return self.frames.shape[-5]
+        return self.frames.shape[-2 - self.frame_ndim]
 
     @property
     def slots_per_world(self) -> int:
-        return self.frames.shape[-4]
+        return self.frames.shape[-1 - self.frame_ndim]
 
 
 def create(capacity: int, num_worlds: int, action_dim: int, frame_shape=(84, 84, 3),
            frame_stack: int = 3, n_step: int = 3, discount: float = 0.99) -> ReplayBuffer:
     """An empty buffer of `capacity` slots in total (capacity // num_worlds per world).
 
-    Memory ~ capacity * prod(frame_shape) bytes (1M 84x84x3 frames: 21.2 GB).
+    frame_shape: (H, W, C) uint8 frames, or (S,) float32 state vectors (stacks then
+    concatenate along the last axis as well). Memory ~ capacity * prod(frame_shape) bytes
+    for frames (1M 84x84x3 frames: 21.2 GB).
     """
     if num_worlds < 1:
         raise ValueError(f"replay.create: num_worlds must be >= 1, got {num_worlds}.")
@@ -124,19 +131,21 @@ def create(capacity: int, num_worlds: int, action_dim: int, frame_shape=(84, 84,
     if frame_stack < 1 or n_step < 1:
         raise ValueError(f"replay.create: frame_stack and n_step must be >= 1, got {frame_stack}, {n_step}.")
     w = num_worlds
+    dtype = jnp.uint8 if len(frame_shape) == 3 else jnp.float32
     return ReplayBuffer(
-        frames=jnp.zeros((w, t, *frame_shape), jnp.uint8),
+        frames=jnp.zeros((w, t, *frame_shape), dtype),
         action=jnp.zeros((w, t, action_dim), jnp.float32),
         reward=jnp.zeros((w, t), jnp.float32),
         first=jnp.zeros((w, t), bool),
         pos=jnp.zeros((w,), jnp.int32),
         filled=jnp.zeros((w,), jnp.int32),
-        frame_stack=frame_stack, n_step=n_step, discount=float(discount))
+        frame_stack=frame_stack, n_step=n_step, discount=float(discount), frame_ndim=len(frame_shape))
 
 
-def from_config(config, num_worlds: int, action_dim: int) -> ReplayBuffer:
+def from_config(config, num_worlds: int, action_dim: int, frame_shape=None) -> ReplayBuffer:
+    """frame_shape: default (frame_size, frame_size, 3); pass (state_dim,) for states."""
     s = config.frame_size
-    return create(config.replay_capacity, num_worlds, action_dim, (s, s, 3),
+    return create(config.replay_capacity, num_worlds, action_dim, frame_shape or (s, s, 3),
                   config.frame_stack, config.n_step, config.discount)
 
 
@@ -177,6 +186,8 @@ def add(buf: ReplayBuffer, action, reward, last_frame, done, reset_frame) -> Rep
 
 def add_env_step(buf: ReplayBuffer, action, env_state) -> ReplayBuffer:
     """`add` from an `envs.core.EnvState` returned by `Env.step(state, action)`."""
+    if buf.frame_ndim == 1:  # a state buffer stores the flat state observation
+        return add(buf, action, env_state.reward, env_state.last_obs, env_state.done, env_state.obs)
     c = buf.frames.shape[-1]
     return add(buf, action, env_state.reward, env_state.last_frame, env_state.done,
                env_state.pixels[..., -c:])
@@ -226,10 +237,9 @@ def sample_indices(buf: ReplayBuffer, key: jax.Array, batch_size: int):
 
 
 def _stack_frames(frames, idx_w, slots):
-    """frames [W, T, H, W, C], idx_w [B], slots [B, S] -> [B, H, W, S*C]."""
-    imgs = frames[idx_w[:, None], slots]  # [B, S, H, W, C]
-    b, s, h, wd, c = imgs.shape
-    return jnp.moveaxis(imgs, 1, 3).reshape(b, h, wd, s * c)
+    """frames [W, T, *F], idx_w [B], slots [B, S] -> [B, *F[:-1], S*F[-1]], oldest first."""
+    parts = frames[idx_w[:, None], slots]  # [B, S, *F]
+    return jnp.concatenate([parts[:, k] for k in range(parts.shape[1])], axis=-1)
 
 
 def gather(buf: ReplayBuffer, world: jax.Array, slot: jax.Array) -> Transition:
@@ -261,26 +271,30 @@ def sample(buf: ReplayBuffer, key: jax.Array, batch_size: int) -> Transition:
 
 @struct.dataclass
 class ExpertBuffer:
-    frames: jax.Array  # [E, L+1, H, W, C] uint8
+    frames: jax.Array  # [E, L+1, H, W, C] uint8 (or [E, L+1, S] float32 states)
     action: Optional[jax.Array]  # [E, L, A] float32 or None
     frame_stack: int = struct.field(pytree_node=False, default=3)
     n_step: int = struct.field(pytree_node=False, default=3)
+    frame_ndim: int = struct.field(pytree_node=False, default=3)
 
     @property
     def num_episodes(self) -> int:
-        return self.frames.shape[-5]
+        return self.frames.shape[-2 - self.frame_ndim]
 
     @property
     def episode_steps(self) -> int:
-        return self.frames.shape[-4] - 1
+        return self.frames.shape[-1 - self.frame_ndim] - 1
 
 
 def create_expert(frames, actions=None, frame_stack: int = 3, n_step: int = 3) -> ExpertBuffer:
-    """An expert buffer on the default device from frames [E, L+1, H, W, 3] (+ actions)."""
+    """An expert buffer on the default device from frames uint8 [E, L+1, H, W, 3] or
+    states float32 [E, L+1, S] (+ actions [E, L, A])."""
     shape = tuple(np.shape(frames))
     dtype = np.dtype(frames.dtype) if hasattr(frames, "dtype") else np.asarray(frames).dtype
-    if len(shape) != 5 or dtype != np.uint8:
-        raise ValueError(f"create_expert: frames must be uint8 [E, L+1, H, W, C], got {dtype} {shape}.")
+    is_states = len(shape) == 3 and dtype.kind == "f"
+    if not is_states and (len(shape) != 5 or dtype != np.uint8):
+        raise ValueError(f"create_expert: need frames uint8 [E, L+1, H, W, C] or states float "
+                         f"[E, L+1, S], got {dtype} {shape}.")
     e, l1 = shape[:2]
     if l1 - 1 < n_step:
         raise ValueError(f"create_expert: episodes have {l1 - 1} steps, fewer than n_step={n_step}.")
@@ -290,8 +304,9 @@ def create_expert(frames, actions=None, frame_stack: int = 3, n_step: int = 3) -
             raise ValueError(f"create_expert: actions must be [E, L, A] = [{e}, {l1 - 1}, A] to match "
                              f"frames {shape}, got {ashape}.")
         actions = jnp.asarray(actions, jnp.float32)
-    return ExpertBuffer(frames=jnp.asarray(frames), action=actions,
-                        frame_stack=frame_stack, n_step=n_step)
+    frames = jnp.asarray(frames, jnp.float32) if is_states else jnp.asarray(frames)
+    return ExpertBuffer(frames=frames, action=actions, frame_stack=frame_stack, n_step=n_step,
+                        frame_ndim=1 if is_states else 3)
 
 
 def expert_from_config(config, frames, actions=None) -> ExpertBuffer:

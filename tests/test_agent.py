@@ -280,3 +280,21 @@ def test_lail_update_shapes_and_errors():
         jax.eval_shape(lj.update, s, agent, small, jax.random.key(2))
     with pytest.raises(ValueError, match="obs_shape"):
         lj.init(cfg, jax.random.key(0), (84, 84, 3), A)
+
+
+def test_swept_hparams_in_lanes_equal_configs_with_those_values(batches):
+    """A lane whose `hparams` hold other values trains as a Config with those values."""
+    agent, expert = batches
+    values = {"lr": 3e-4, "discriminator_lr": 1e-3, "grad_penalty": 2.0, "critic_target_tau": 0.05}
+    key, ukey = jax.random.key(50), jax.random.key(51)
+    lanes = jax.vmap(lambda k: lj.init(CFG, k, CFG.obs_shape, A))(jnp.stack([key, key]))
+    lanes = lanes.replace(hparams={n: jnp.asarray([getattr(CFG, n), v], jnp.float32)
+                                   for n, v in values.items()})
+    stack = lambda x: jnp.stack([x, x])
+    new_v, _ = jax.jit(jax.vmap(lj.update))(lanes, jax.tree_util.tree_map(stack, agent),
+                                           jax.tree_util.tree_map(stack, expert), jnp.stack([ukey, ukey]))
+    for i, cfg in enumerate([CFG, CFG.replace(**values)]):
+        single, _ = jax.jit(lj.update)(lj.init(cfg, key, cfg.obs_shape, A), agent, expert, ukey)
+        tree_allclose(jax.tree_util.tree_map(lambda x: x[i], new_v), single)
+    lane = lambda tree, i: jax.tree_util.tree_map(lambda x: x[i], tree)
+    assert not tree_equal(lane(new_v.discriminator, 0), lane(new_v.discriminator, 1))

@@ -1,0 +1,70 @@
+"""Shared by the benchmark scripts: import path, device name, BENCHMARKS.md sections."""
+
+import datetime
+import os
+import pathlib
+import platform
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as `python benchmarks/x.py` from anywhere
+    sys.path.insert(0, str(ROOT))
+
+# Where the scripts write their sections; LAIFO_BENCHMARKS_MD redirects them (e.g. to a
+# file outside a working tree that is being synced while a long benchmark runs).
+BENCHMARKS_MD = pathlib.Path(os.environ.get("LAIFO_BENCHMARKS_MD", ROOT / "BENCHMARKS.md"))
+
+
+def device_name() -> str:
+    import jax
+
+    dev = jax.devices()[0]
+    if dev.platform == "cpu":
+        cpu = platform.processor() or "CPU"
+        try:
+            for line in open("/proc/cpuinfo"):
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+        except OSError:
+            pass
+        return f"CPU: {cpu}, {jax.local_device_count()} JAX device, {len(os.sched_getaffinity(0))} cores"
+    return f"GPU: {dev.device_kind}"
+
+
+def today() -> str:
+    return datetime.date.today().isoformat()
+
+
+def command(script: str, argv) -> str:
+    args = sys.argv[1:] if argv is None else list(argv)
+    return " ".join(["python", f"benchmarks/{script}", *args])
+
+
+def peak_memory_gb():
+    """Peak device memory in GB so far, or None where the backend does not report it."""
+    import jax
+
+    stats = jax.devices()[0].memory_stats() or {}
+    peak = stats.get("peak_bytes_in_use")
+    return None if peak is None else peak / 1e9
+
+
+def write_section(path: pathlib.Path, heading: str, body: str) -> None:
+    """Replace (or append) the section under `heading` in a markdown file, atomically."""
+    text = path.read_text() if path.exists() else "# Benchmarks\n"
+    out, skipping, replaced = [], False, False
+    for line in text.splitlines():
+        if line == heading:
+            out += [heading, *body.rstrip("\n").splitlines()]
+            skipping = replaced = True
+            continue
+        if skipping and line.startswith("## "):
+            skipping = False
+        if not skipping:
+            out.append(line)
+    if not replaced:
+        out += ["", heading, *body.rstrip("\n").splitlines()]
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(out).rstrip("\n") + "\n")
+    tmp.replace(path)

@@ -1,0 +1,9 @@
+#!/bin/bash
+# Every GPU figure of BENCHMARKS.md, one script after the other (about 15 minutes on an
+# H100, most of it compiling). Run from the repository root; each script rewrites its own
+# section of BENCHMARKS.md with the card and date.
+set -u
+export XLA_PYTHON_CLIENT_PREALLOCATE=false  # peak memory = what the run needs
+python benchmarks/training.py --task cheetah_run --lanes 1 4
+python benchmarks/update_step.py
+python benchmarks/env_steps.py --worlds 1 16 256 1024 --steps 100

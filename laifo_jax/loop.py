@@ -1,0 +1,384 @@
+"""The on-device training loop: act, env step, replay write and update in one jitted chunk.
+
+K lanes train in lockstep in one compiled program. A lane is a seed, or a (seed, swept
+value) pair: `lanes(num_seeds, sweep)`. The agent state, the replay buffer and the keys
+carry a leading [K] axis and every per-lane function is vmapped; the env holds K*W worlds
+(W = `Config.num_worlds` per lane) as one flat batch, because MuJoCo Warp's ray tracer
+renders a fixed number of worlds.
+
+One env step of a lane gives W frames; the lane's frame counter is what the paper calls
+frames (action repeat 1). After `seed_frames` frames the lane does one update per
+`update_every` frames: W // update_every updates per env step, or one update every
+update_every // W env steps. Python only runs between chunks (`Trainer.train_chunk`, a
+`lax.scan` over env steps) for evaluation and logging: see `train`.
+
+    trainer = Trainer(config, num_lanes=2)
+    ts = trainer.init(key, lane_hparams)
+    ts, log = trainer.train_chunk(ts, expert, num_steps)   # jitted, ts donated
+    returns = trainer.evaluate(ts.agent, key)              # [K, num_eval_episodes]
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import itertools
+import json
+import math
+import os
+import sys
+import time
+from typing import Callable, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+import envs
+from envs.core import EnvState
+from laifo_jax import agent as agent_lib
+from laifo_jax import replay as replay_lib
+from laifo_jax.agent import SWEEPABLE, AgentState
+from laifo_jax.atomic import write_text_atomic
+from laifo_jax.config import Config
+from laifo_jax.replay import ExpertBuffer, ReplayBuffer
+
+
+@struct.dataclass
+class TrainState:
+    agent: AgentState  # leaves [K, ...]
+    replay: ReplayBuffer  # leaves [K, W, T, ...]
+    env: EnvState  # K*W worlds, lane-major (world k*W + w belongs to lane k)
+    episode_return: jax.Array  # [K*W] return of each world's running episode so far
+    frame: jax.Array  # () int32 frames per lane so far (all lanes in lockstep)
+    key: jax.Array  # [K] one key per lane
+
+
+class StepLog(NamedTuple):
+    """What one scanned env step reports (stacked over the chunk by `lax.scan`)."""
+
+    metrics: dict  # name -> [K], of this step's last update (zeros where `updated` is False)
+    updated: jax.Array  # () bool: updates ran at this step
+    episode_return: jax.Array  # [K, W] return of the episodes that ended at this step
+    episode_done: jax.Array  # [K, W] bool
+
+
+def lanes(num_seeds: int, sweep: Optional[dict] = None) -> list[dict]:
+    """One dict per lane, {"seed": s, name: value, ...}: every seed x every swept combination.
+
+    `sweep` maps names of `laifo_jax.agent.SWEEPABLE` to lists of values; a lane's seed
+    fixes its initial parameters and its randomness, so lanes that share a seed differ
+    only in the swept values.
+    """
+    sweep = dict(sweep or {})
+    unknown = sorted(set(sweep) - set(SWEEPABLE))
+    if unknown:
+        raise ValueError(f"sweep: {unknown} cannot be swept; sweepable hyperparameters: {', '.join(SWEEPABLE)}.")
+    if num_seeds < 1:
+        raise ValueError(f"num_seeds must be >= 1, got {num_seeds}.")
+    for name, values in sweep.items():
+        if not values:
+            raise ValueError(f"sweep: no values given for {name!r}.")
+    names = sorted(sweep)
+    return [{"seed": s, **dict(zip(names, combo))}
+            for s in range(num_seeds) for combo in itertools.product(*(sweep[n] for n in names))]
+
+
+def _updates_schedule(config: Config) -> tuple[int, int]:
+    """(updates per update step, env steps between update steps)."""
+    w, ue = config.num_worlds, config.update_every
+    return (w // ue, 1) if w % ue == 0 else (1, ue // w)
+
+
+class Trainer:
+    """The jitted pieces of a run of `config` with `num_lanes` lanes (see module doc)."""
+
+    def __init__(self, config: Config, num_lanes: int):
+        if config.task_name not in envs.TASKS:
+            raise ValueError(f"Unknown task {config.task_name!r}. Valid tasks: {', '.join(sorted(envs.TASKS))}.")
+        w = config.num_worlds
+        if config.seed_frames < w * (config.n_step + 1):
+            raise ValueError(
+                f"Config.seed_frames={config.seed_frames} is too small to sample {config.n_step}-step "
+                f"transitions from {w} worlds; use seed_frames >= {w * (config.n_step + 1)}.")
+        self.config = config
+        self.num_lanes = num_lanes
+        self.pixels = config.observation == "pixels"
+        make = lambda n: envs.make(config.task_name, n, render=self.pixels, frame_size=config.frame_size,
+                                   frame_stack=config.frame_stack, episode_steps=config.episode_steps)
+        self.env = make(num_lanes * w)
+        self.eval_env = make(num_lanes * config.num_eval_episodes)
+        if self.pixels and self.env.task.camera != config.camera:
+            raise ValueError(f"Config.camera={config.camera} but task {config.task_name} renders camera "
+                             f"{self.env.task.camera}; use Config.for_task({config.task_name!r}).")
+        self.action_dim = self.env.action_size
+        self.obs_shape = config.obs_shape if self.pixels else (self.env.observation_size,)
+        self.updates_per_step, self.update_period = _updates_schedule(config)
+        self._init_agent = jax.jit(self._init_agent_fn)
+        self._init_rest = jax.jit(self._init_rest_fn)
+        self._metric_names = None
+        self.train_chunk = jax.jit(self._train_chunk, static_argnums=2, donate_argnums=0)
+        self.evaluate = jax.jit(self._evaluate)
+
+    # -- per-lane helpers -------------------------------------------------------------
+
+    def _per_lane(self, x):
+        return x.reshape(self.num_lanes, -1, *x.shape[1:])
+
+    def _flat(self, x):
+        return x.reshape(-1, *x.shape[2:])
+
+    def _agent_obs(self, s: EnvState):
+        """What the agent acts on: frame stacks, or flat states."""
+        return s.pixels if self.pixels else s.obs
+
+    def _newest(self, s: EnvState):
+        """What a replay slot stores of the current observation: its newest frame, or the state."""
+        return s.pixels[..., -3:] if self.pixels else s.obs
+
+    # -- init -------------------------------------------------------------------------
+
+    def init(self, key: jax.Array, lane_hparams: Optional[dict] = None) -> TrainState:
+        """Fresh state. key: [K] lane keys; lane_hparams: name -> [K] values of SWEEPABLE."""
+        k = self.num_lanes
+        if key.shape != (k,):
+            raise ValueError(f"Trainer.init: need one key per lane, shape ({k},), got {key.shape}.")
+        split = jax.vmap(lambda kk: jax.random.split(kk, 3))(key)
+        # One jitted single-lane init, called per lane and stacked: jit(vmap(init)) hangs
+        # in XLA's CPU runtime (jax 0.10.2), and this costs nothing measurable.
+        agents = [self._init_agent(kk) for kk in split[:, 1]]
+        agents = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *agents)
+        for name, values in (lane_hparams or {}).items():
+            agents = agents.replace(hparams={**agents.hparams, name: jnp.asarray(values, jnp.float32)})
+        # Every lane's env worlds get their own randomness: the env key folds in all lanes.
+        return self._init_rest(agents, split[:, 0], jax.random.fold_in(split[0, 2], k))
+
+    def _init_agent_fn(self, key):
+        cfg = self.config
+        return agent_lib.init(cfg, key, self.obs_shape, self.action_dim)
+
+    def _init_rest_fn(self, agents, lane_key, env_key):
+        cfg, k = self.config, self.num_lanes
+        env_state = self.env.reset(env_key)
+        shape = None if self.pixels else self.obs_shape
+        buf = jax.vmap(lambda _: replay_lib.from_config(cfg, cfg.num_worlds, self.action_dim, shape))(jnp.arange(k))
+        buf = jax.vmap(replay_lib.add_reset)(buf, self._per_lane(self._newest(env_state)))
+        return TrainState(agent=agents, replay=buf, env=env_state,
+                          episode_return=jnp.zeros((k * cfg.num_worlds,), jnp.float32),
+                          frame=jnp.zeros((), jnp.int32), key=lane_key)
+
+    # -- training ---------------------------------------------------------------------
+
+    def _updates(self, agents, buf, expert: ExpertBuffer, keys, frame):
+        """`updates_per_step` fused updates of every lane; metrics of the last one."""
+        cfg = self.config
+
+        def one(agents, keys):
+            ks = jax.vmap(lambda kk: jax.random.split(kk, 3))(keys)
+            batch = jax.vmap(replay_lib.sample, (0, 0, None))(buf, ks[:, 0], cfg.batch_size)
+            expert_batch = None if expert is None else jax.vmap(
+                replay_lib.expert_sample, (None, 0, None))(expert, ks[:, 1], cfg.batch_size)
+            return jax.vmap(agent_lib.update, (0, 0, 0, 0, None))(agents, batch, expert_batch, ks[:, 2], frame)
+
+        keys = jax.vmap(lambda kk: jax.random.split(kk, self.updates_per_step))(keys)  # [K, U]
+        agents, metrics = jax.lax.scan(one, agents, jnp.swapaxes(keys, 0, 1))
+        return agents, jax.tree_util.tree_map(lambda m: m[-1], metrics)
+
+    def _env_step(self, ts: TrainState, expert: ExpertBuffer):
+        cfg, w = self.config, self.config.num_worlds
+        ks = jax.vmap(lambda kk: jax.random.split(kk, 3))(ts.key)
+        obs = self._per_lane(self._agent_obs(ts.env))
+        action = jax.vmap(agent_lib.act, (0, 0, 0, None))(ts.agent, obs, ks[:, 1], ts.frame)  # [K, W, A]
+        env_state = self.env.step(ts.env, self._flat(action))
+        last = env_state.last_frame if self.pixels else env_state.last_obs
+        buf = jax.vmap(replay_lib.add)(
+            ts.replay, action, self._per_lane(env_state.reward), self._per_lane(last),
+            self._per_lane(env_state.done), self._per_lane(self._newest(env_state)))
+        frame = ts.frame + w
+        episode_return = ts.episode_return + env_state.reward
+
+        do_update = (frame >= cfg.seed_frames) & ((frame // w) % self.update_period == 0)
+        run = lambda a: self._updates(a, buf, expert, ks[:, 2], frame)
+        metrics_shape = jax.eval_shape(run, ts.agent)[1]
+        skip = lambda a: (a, jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), metrics_shape))
+        agents, metrics = jax.lax.cond(do_update, run, skip, ts.agent)
+
+        log = StepLog(metrics=metrics, updated=do_update,
+                      episode_return=self._per_lane(jnp.where(env_state.done, episode_return, 0.0)),
+                      episode_done=self._per_lane(env_state.done))
+        ts = TrainState(agent=agents, replay=buf, env=env_state,
+                        episode_return=jnp.where(env_state.done, 0.0, episode_return),
+                        frame=frame, key=ks[:, 0])
+        return ts, log
+
+    def metric_names(self, ts: TrainState, expert: ExpertBuffer) -> list[str]:
+        """Names of the update metrics (traces one update; no compilation)."""
+        if self._metric_names is None:
+            shapes = jax.eval_shape(lambda a: self._updates(a, ts.replay, expert, ts.key, ts.frame), ts.agent)
+            self._metric_names = sorted(shapes[1])
+        return self._metric_names
+
+    def _train_chunk(self, ts: TrainState, expert: ExpertBuffer, num_steps: int):
+        """`num_steps` env steps (num_steps * W frames per lane) as one lax.scan."""
+        return jax.lax.scan(lambda s, _: self._env_step(s, expert), ts, None, length=num_steps)
+
+    # -- evaluation -------------------------------------------------------------------
+
+    def _evaluate(self, agents: AgentState, key: jax.Array) -> jax.Array:
+        """[K, num_eval_episodes] returns of full episodes with the mean action."""
+        cfg, k = self.config, self.num_lanes
+        state = self.eval_env.reset(key)
+
+        def body(carry, _):
+            s, ret = carry
+            act = jax.vmap(lambda a, o: agent_lib.act(a, o, jax.random.key(0), 0, eval_mode=True))
+            action = act(agents, self._per_lane(self._agent_obs(s)))
+            s = self.eval_env.step(s, self._flat(action))
+            return (s, ret + s.reward), None
+
+        (_, ret), _ = jax.lax.scan(body, (state, jnp.zeros((k * cfg.num_eval_episodes,))), None,
+                                   length=cfg.episode_steps)
+        return ret.reshape(k, cfg.num_eval_episodes)
+
+
+# ---------------------------------------------------------------------------------------
+# The host loop
+
+
+def _summarise(log: StepLog) -> dict:
+    """Per-lane means over a chunk: update metrics and finished training episodes ([K] each)."""
+    updated = np.asarray(log.updated)
+    out = {}
+    n_updates = int(updated.sum())
+    for name, values in log.metrics.items():
+        v = np.asarray(values)  # [steps, K]
+        out[name] = v[updated].mean(axis=0) if n_updates else np.full(v.shape[1], np.nan)
+    done = np.asarray(log.episode_done)  # [steps, K, W]
+    returns = np.asarray(log.episode_return)
+    count = done.sum(axis=(0, 2))
+    out["train_episodes"] = count
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["train_return"] = np.where(count > 0, returns.sum(axis=(0, 2)) / np.maximum(count, 1), np.nan)
+    return out
+
+
+class RunLog:
+    """`metrics.csv` (one row per lane per evaluation), `config.json` and `command.txt`.
+
+    Rows are appended and flushed as they come, so a killed run keeps every row written.
+    """
+
+    def __init__(self, out_dir: str, config: Config, lane_info: list[dict], command: str,
+                 overwrite: bool = False):
+        self.out_dir = out_dir
+        self.path = os.path.join(out_dir, "metrics.csv")
+        os.makedirs(out_dir, exist_ok=True)
+        if os.path.exists(self.path) and not overwrite:
+            raise FileExistsError(
+                f"{out_dir!r} already holds a run ({self.path} exists); choose another --out-dir "
+                "or pass --overwrite to replace it.")
+        self.lane_info = lane_info
+        write_text_atomic(os.path.join(out_dir, "config.json"), json.dumps(
+            {"config": dataclasses.asdict(config), "lanes": lane_info}, indent=2) + "\n")
+        write_text_atomic(os.path.join(out_dir, "command.txt"), command + "\n")
+        self._file = open(self.path, "w", newline="")
+        self._writer = None
+
+    def write(self, frame: int, elapsed: float, fps: float, eval_returns: np.ndarray, summary: dict,
+              metric_names: list[str]):
+        if self._writer is None:
+            fields = (["frame", "lane", *self.lane_info[0], "eval_return", "eval_return_std",
+                       "elapsed_s", "frames_per_s", "train_return", "train_episodes"] + list(metric_names))
+            self._writer = csv.DictWriter(self._file, fieldnames=fields, restval="")
+            self._writer.writeheader()
+        for lane, info in enumerate(self.lane_info):
+            row = {"frame": frame, "lane": lane, **info,
+                   "eval_return": float(eval_returns[lane].mean()),
+                   "eval_return_std": float(eval_returns[lane].std()),
+                   "elapsed_s": round(elapsed, 3), "frames_per_s": round(fps, 2)}
+            row.update({name: np.asarray(v[lane]).item() for name, v in summary.items()})
+            self._writer.writerow(row)
+        self._file.flush()
+
+    def close(self):
+        self._file.close()
+
+
+def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[dict],
+          log: Optional[RunLog] = None, progress: Callable[[str], None] = None):
+    """Train all lanes for `config.num_train_frames` frames each; evaluate every
+    `eval_every_frames` (and at frame 0). Returns (final TrainState, list of eval dicts).
+    """
+    progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
+    cfg, k = config, len(lane_info)
+    trainer = Trainer(cfg, k)
+    lane_keys = jnp.stack([jax.random.fold_in(key, info["seed"]) for info in lane_info])
+    hparams = {name: jnp.asarray([info[name] for info in lane_info], jnp.float32)
+               for name in SWEEPABLE if name in lane_info[0]}
+    ts = trainer.init(lane_keys, hparams)
+    eval_key = jax.random.fold_in(key, 1 << 30)
+    w = cfg.num_worlds
+    chunk = max(cfg.eval_every_frames // w, 1)  # env steps per chunk
+    total_steps = math.ceil(cfg.num_train_frames / w)
+
+    names = trainer.metric_names(ts, expert)
+    history = []
+    start, frames_timed, time_timed = time.perf_counter(), 0, 0.0
+    summary = {}  # nothing trained before the first evaluation
+    steps = 0
+    while True:
+        frame = steps * w
+        eval_key, sub = jax.random.split(eval_key)
+        returns = np.asarray(trainer.evaluate(ts.agent, sub))
+        elapsed = time.perf_counter() - start
+        fps = frames_timed / time_timed if time_timed else float("nan")
+        if log is not None:
+            log.write(frame, elapsed, fps, returns, summary, names)
+        history.append({"frame": frame, "eval_return": returns.mean(axis=1), **summary})
+        progress(f"frame {frame:>9,}/{cfg.num_train_frames:,}  {fps:7.1f} frames/s per lane  "
+                 f"eval return per lane: " + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))
+        if steps >= total_steps:
+            break
+        n = min(chunk, total_steps - steps)
+        t0 = time.perf_counter()
+        ts, step_log = trainer.train_chunk(ts, expert, n)
+        step_log = jax.device_get(step_log)  # also waits for the chunk
+        dt = time.perf_counter() - t0
+        if steps > 0:  # the first chunk includes compilation
+            frames_timed, time_timed = frames_timed + n * w, time_timed + dt
+        summary = _summarise(step_log)
+        losses = np.asarray(step_log.metrics["critic_loss"])[np.asarray(step_log.updated)]  # [updates, K]
+        bad = [i for i in range(k) if not np.all(np.isfinite(losses[:, i]))]
+        if bad:
+            raise FloatingPointError(f"non-finite critic loss in lane(s) {bad} ({[lane_info[i] for i in bad]}) "
+                                     f"before frame {(steps + n) * w}; lower the learning rate or check the data.")
+        steps += n
+    return ts, history
+
+
+def default_expert_path(task: str) -> str:
+    return os.path.join("experts", f"{task}.npz")
+
+
+def load_expert_buffer(config: Config, path: str, progress: Callable[[str], None] = None) -> ExpertBuffer:
+    """The first `num_expert_episodes` episodes of an expert file, on the device: frames
+    (observation="pixels") or states, with actions for algo="lail"."""
+    from laifo_jax.expert_data import ExpertDataError, load_expert_data
+
+    pixels = config.observation == "pixels"
+    data = load_expert_data(path, task=config.task_name, frame_size=config.frame_size if pixels else None,
+                            require_actions=config.algo == "lail")
+    if not pixels and data.states is None:
+        raise ExpertDataError(f"{path}: has no 'states', which state-based imitation (DAC / DACfO) "
+                              "needs; collect the expert data with states.")
+    if data.episode_steps <= config.n_step:
+        raise ValueError(f"{path}: episodes of {data.episode_steps} steps are too short for "
+                         f"n_step={config.n_step}; collect longer episodes.")
+    if data.policy == "random" and progress is not None:
+        progress(f"WARNING: {path} holds random-policy episodes, not an expert's: fine to test the "
+                 "pipeline, meaningless as imitation results.")
+    e = min(config.num_expert_episodes, data.num_episodes)
+    actions = None if data.actions is None or config.algo != "lail" else data.actions[:e]
+    observations = data.frames[:e] if pixels else data.states[:e]
+    return replay_lib.expert_from_config(config, observations, actions)

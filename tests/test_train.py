@@ -1,0 +1,169 @@
+"""The on-device training loop and train.py, end to end at tiny sizes (CPU).
+
+Same code paths as a paper run: real pixel envs (cartpole, 32x32 frames), the replay,
+expert buffer, fused update and evaluation, 2 vmapped lanes; only sizes are shrunk.
+"""
+
+import csv
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import laifo_jax as lj
+import train
+from laifo_jax import loop, rollout
+
+TASK = "cartpole_swingup"
+TINY = ["--frame-size", "32", "--batch-size", "8", "--hidden-dim", "32", "--feature-dim", "8",
+        "--replay-capacity", "400", "--seed-frames", "60", "--num-expl-steps", "20", "--frames", "120",
+        "--eval-every-frames", "40", "--num-eval-episodes", "2", "--num-worlds", "2",
+        "--episode-steps", "30", "--num-expert-episodes", "2"]
+
+
+@pytest.fixture(scope="module")
+def expert_file(tmp_path_factory):
+    data = rollout.rollout(TASK, rollout.random_policy(1), 2, jax.random.key(0), episode_steps=30,
+                           frame_size=32, policy_name="random")
+    path = tmp_path_factory.mktemp("experts") / f"{TASK}.npz"
+    lj.save_expert_data(path, data)
+    return path
+
+
+def test_rollout_records_consistent_episodes(expert_file):
+    data = lj.load_expert_data(expert_file, task=TASK, frame_size=32)
+    assert data.frames.shape == (2, 31, 32, 32, 3) and data.actions.shape == (2, 30, 1)
+    assert data.states.shape[:2] == (2, 31) and data.rewards.shape == (2, 30)
+    assert data.policy == "random" and np.all(np.abs(data.actions) <= 1)
+    assert np.all(np.isfinite(data.rewards)) and data.frames.std() > 0
+    assert not np.array_equal(data.frames[0, 0], data.frames[0, -1])  # the pole moved
+
+
+def read_rows(out_dir):
+    with open(out_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("algo", ["laifo", "lail"])
+def test_tiny_run_with_two_vmapped_seeds_writes_a_log(tmp_path, expert_file, algo):
+    out = tmp_path / "run"
+    train.main(["--env", TASK, "--algo", algo, "--num-seeds", "2", "--expert", str(expert_file),
+                "--out-dir", str(out), *TINY])
+    rows = read_rows(out)
+    assert [(int(r["frame"]), int(r["lane"])) for r in rows] == [(f, l) for f in (0, 40, 80, 120) for l in (0, 1)]
+    assert [int(r["seed"]) for r in rows[:2]] == [0, 1]
+    assert rows[2]["critic_loss"] == "nan" and int(rows[2]["train_episodes"]) == 0  # no update before frame 60
+    for r in rows[4:]:  # updates from frame 60 on
+        for name in ("critic_loss", "actor_loss", "discriminator_loss", "imitation_reward", "eval_return"):
+            assert np.isfinite(float(r[name])), (name, r)
+        assert 0 <= float(r["imitation_reward"]) <= 1
+    assert int(rows[-1]["train_episodes"]) > 0
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["config"]["algo"] == algo and saved["config"]["frame_size"] == 32
+    assert f"--algo {algo}" in (out / "command.txt").read_text()
+    # the two seeds learn differently
+    last = [r for r in rows if int(r["frame"]) == 120]
+    assert last[0]["critic_loss"] != last[1]["critic_loss"]
+
+
+def test_refuses_to_overwrite_a_run(tmp_path, expert_file):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.csv").write_text("frame\n0\n")
+    with pytest.raises(SystemExit, match="already holds a run.*--overwrite"):
+        train.main(["--expert", str(expert_file), "--out-dir", str(out), *TINY])
+    assert (out / "metrics.csv").read_text() == "frame\n0\n"
+
+
+@pytest.mark.parametrize("args, match", [
+    (["--env", "cheetah_jump"], "unknown --env 'cheetah_jump'. Valid tasks: .*cheetah_run"),
+    (["--algo", "gail"], "unknown --algo 'gail'. Valid algorithms: laifo, lail"),
+    (["--sweep", "hidden_dim=1,2"], "cannot be swept; choose one of lr"),
+    (["--sweep", "lr"], "NAME=V1,V2"),
+    (["--num-worlds", "3"], "Config.num_worlds=3"),
+    (["--expert", "/nonexistent/x.npz"], "no expert data at '/nonexistent/x.npz'.*laifo_jax.rollout"),
+])
+def test_bad_input_names_the_problem(tmp_path, args, match):
+    with pytest.raises(SystemExit, match=match):
+        train.main(["--out-dir", str(tmp_path / "r"), *TINY, *args])
+
+
+def test_expert_task_and_frame_size_are_checked(tmp_path, expert_file):
+    with pytest.raises(SystemExit, match="holds task 'cartpole_swingup', expected 'cartpole_balance'"):
+        train.main(["--env", "cartpole_balance", "--expert", str(expert_file), "--out-dir", str(tmp_path / "r"), *TINY])
+    with pytest.raises(SystemExit, match="frames are 32x32, the agent expects 84x84"):
+        train.main(["--expert", str(expert_file), "--out-dir", str(tmp_path / "r"), *TINY, "--frame-size", "84"])
+
+
+def test_lanes_are_seeds_times_swept_values():
+    assert loop.lanes(2, {"lr": [1e-4, 3e-4]}) == [
+        {"seed": 0, "lr": 1e-4}, {"seed": 0, "lr": 3e-4}, {"seed": 1, "lr": 1e-4}, {"seed": 1, "lr": 3e-4}]
+    with pytest.raises(ValueError, match="cannot be swept"):
+        loop.lanes(1, {"batch_size": [1]})
+
+
+def test_sweep_reaches_the_lanes_and_lanes_of_one_seed_share_their_init(expert_file):
+    cfg = lj.Config.for_task(TASK, frame_size=32, batch_size=8, hidden_dim=32, feature_dim=8,
+                             replay_capacity=400, seed_frames=40, num_expl_steps=20, num_worlds=2,
+                             episode_steps=30, num_eval_episodes=2)
+    expert = loop.load_expert_buffer(cfg, str(expert_file))
+    trainer = loop.Trainer(cfg, 2)
+    key = jax.random.key(3)
+    ts = trainer.init(jax.numpy.stack([key, key]), {"discriminator_lr": jax.numpy.asarray([1e-4, 1e-2])})
+    np.testing.assert_allclose(np.asarray(ts.agent.hparams["discriminator_lr"]), [1e-4, 1e-2], rtol=1e-6)
+    lane = lambda tree, i: jax.tree_util.tree_map(lambda x: np.asarray(x[i]), tree)
+    for a, b in zip(jax.tree_util.tree_leaves(lane(ts.agent.discriminator, 0)),
+                    jax.tree_util.tree_leaves(lane(ts.agent.discriminator, 1))):
+        np.testing.assert_array_equal(a, b)
+    ts, log = trainer.train_chunk(ts, expert, 40)  # 80 frames per lane
+    # one update per 2 frames from seed_frames on: after frames 40, 42, ..., 80
+    assert int(ts.frame) == 80 and trainer.updates_per_step == 1
+    np.testing.assert_array_equal(np.asarray(log.updated), np.arange(2, 81, 2) >= 40)
+    # per world: the first frame, 40 steps and the reset frame of episode 2 (after 30 steps)
+    np.testing.assert_array_equal(np.asarray(ts.replay.filled), [[42, 42], [42, 42]])
+    d0, d1 = (jax.tree_util.tree_leaves(lane(ts.agent.discriminator, i)) for i in (0, 1))
+    assert any(not np.allclose(a, b) for a, b in zip(d0, d1))
+    returns = np.asarray(trainer.evaluate(ts.agent, jax.random.key(4)))
+    assert returns.shape == (2, 2) and np.all(np.isfinite(returns))
+
+
+@pytest.mark.parametrize("algo", ["dacfo", "dac", "expert"])
+def test_state_based_algos_share_the_loop(tmp_path, expert_file, algo):
+    """DACfO / DAC (expert states, + actions) and the state-based expert (task reward)."""
+    out = tmp_path / "run"
+    train.main(["--env", TASK, "--algo", algo, "--num-seeds", "2", "--expert", str(expert_file),
+                "--out-dir", str(out), *TINY])
+    rows = read_rows(out)
+    assert len(rows) == 8
+    for r in rows[4:]:
+        assert np.isfinite(float(r["critic_loss"])) and np.isfinite(float(r["eval_return"]))
+        assert ("imitation_reward" in r) == (algo != "expert")
+    saved = json.loads((out / "config.json").read_text())["config"]
+    assert saved["observation"] == "states" and saved["augment"] is False and saved["frame_stack"] == 1
+
+
+def test_saved_expert_policy_rolls_out_into_expert_data(tmp_path, expert_file):
+    """train.py --algo expert -> policies/lane0.npz -> rollout --policy -> expert data with states."""
+    from laifo_jax.policy import PolicyError, load_policy
+
+    out = tmp_path / "run"
+    train.main(["--env", TASK, "--algo", "expert", "--out-dir", str(out), *TINY])
+    policy_path = out / "policies" / "lane0.npz"
+    policy = load_policy(policy_path, task=TASK)
+    assert policy.obs_shape == (5,) and policy.action_dim == 1 and np.isfinite(policy.meta["eval_return"])
+    action = np.asarray(policy(np.zeros((3, 5), np.float32)))
+    assert action.shape == (3, 1) and np.all(np.abs(action) <= 1)
+    with pytest.raises(ValueError, match=r"observations must be \[N, 5\]"):
+        policy(np.zeros((3, 4), np.float32))
+    with pytest.raises(PolicyError, match="for task 'cartpole_swingup', not 'walker_walk'"):
+        load_policy(policy_path, task="walker_walk")
+    (tmp_path / "bad.npz").write_bytes(policy_path.read_bytes()[:100])
+    with pytest.raises(PolicyError, match="corrupt or truncated"):
+        load_policy(tmp_path / "bad.npz")
+    rollout.main(["--env", TASK, "--policy", str(policy_path), "--episodes", "2", "--episode-steps", "30",
+                  "--frame-size", "32", "--out", str(tmp_path / "exp.npz")])
+    data = lj.load_expert_data(tmp_path / "exp.npz", task=TASK, frame_size=32)
+    assert data.policy == str(policy_path) and data.states.shape == (2, 31, 5)
+    # mean action, deterministic: replaying the recorded states through the policy gives the actions
+    np.testing.assert_allclose(np.asarray(policy(data.states[0, :-1])), data.actions[0], atol=1e-5)

@@ -1,0 +1,167 @@
+"""Train LAIfO (frames only) or LAIL (frames + actions) from expert videos.
+
+    python train.py --env cheetah_run --algo laifo
+    python train.py --env walker_walk --algo lail --num-seeds 4
+    python train.py --env cup_catch --sweep discriminator_lr=1e-4,4e-4,1e-3 --num-seeds 2
+
+The same loop trains on the envs' flat states (identity encoder, no augmentation):
+`--algo dacfo` (expert states only), `--algo dac` (expert states + actions) and
+`--algo expert` (DDPG on the task reward, no expert data: the state-based expert).
+
+Every lane (a seed, or a seed x swept value) trains in one process and one compiled
+program. On a GPU the defaults are the paper's protocol (REFERENCE.md). On a CPU-only
+machine the default is `--scale small`, a few-minute pipeline run (fewer frames, worlds
+in parallel, smaller batch and buffer, short episodes): its returns mean nothing.
+
+Expert data: `--expert PATH` (default experts/TASK.npz), the format of
+laifo_jax/expert_data.py. Results: OUT_DIR/metrics.csv (one row per lane per
+evaluation), config.json, command.txt, and policies/laneK.npz (encoder + actor of each
+lane; `python -m laifo_jax.rollout --policy` rolls them out into expert data).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import shlex
+import sys
+import time
+
+SMALL_SCALE = dict(  # CPU pipeline run, not a result: ~100 updates, each ~1.5 s on 2 cores
+    # (XLA's CPU backend runs the update ~4x slower inside the loop's lax.cond than alone)
+    num_train_frames=1200, seed_frames=1000, num_expl_steps=500, eval_every_frames=600,
+    num_eval_episodes=2, episode_steps=250, num_worlds=4, batch_size=16, replay_capacity=20_000,
+    num_expert_episodes=10)
+
+# Fields set by their own flags (or not at all) rather than by --FIELD.
+_OWN_FLAGS = {"task_name": "--env", "algo": "--algo", "num_train_frames": "--frames",
+              "observation": "--algo"}
+
+# --algo NAME -> (Config.algo, Config.observation)
+ALGOS = {"laifo": ("laifo", "pixels"), "lail": ("lail", "pixels"),
+         "dacfo": ("laifo", "states"), "dac": ("lail", "states"), "expert": ("rl", "states")}
+
+
+def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="cartpole_swingup", help=f"task; one of: {', '.join(tasks)}")
+    p.add_argument("--algo", default="laifo", help=f"one of: {', '.join(algos)}")
+    p.add_argument("--frames", type=int, default=None, help="training frames per lane (paper: 1M or 3M)")
+    p.add_argument("--num-seeds", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0, help="seeds are seed, seed+1, ...")
+    p.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
+                   help="one lane per value (times each seed); repeatable")
+    p.add_argument("--expert", default=None, help="expert data .npz (default experts/TASK.npz)")
+    p.add_argument("--out-dir", default=None, help="default runs/TASK_ALGO_TIME")
+    p.add_argument("--overwrite", action="store_true", help="replace a run already in --out-dir")
+    p.add_argument("--scale", choices=["paper", "small"], default=None,
+                   help="paper: the paper's protocol (default on a GPU); small: minutes on a CPU "
+                        "(default without a GPU)")
+    g = p.add_argument_group("hyperparameters (defaults: the paper's, per task)")
+    for f in dataclasses.fields(config_cls):
+        if f.name in _OWN_FLAGS:
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        if f.type in ("bool", bool):
+            g.add_argument(flag, action=argparse.BooleanOptionalAction, default=None)
+        else:
+            kind = {"int": int, "float": float}.get(f.type, type(f.default))
+            g.add_argument(flag, type=kind, default=None, metavar=kind.__name__.upper())
+    return p
+
+
+def parse_sweep(items, sweepable) -> dict:
+    sweep = {}
+    for item in items:
+        name, sep, values = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or not values:
+            raise SystemExit(f"--sweep {item!r}: write NAME=V1,V2,... e.g. --sweep discriminator_lr=1e-4,4e-4")
+        if name not in sweepable:
+            raise SystemExit(f"--sweep {item!r}: {name!r} cannot be swept; choose one of {', '.join(sweepable)}.")
+        try:
+            sweep[name] = [float(v) for v in values.split(",")]
+        except ValueError:
+            raise SystemExit(f"--sweep {item!r}: values must be numbers separated by commas.")
+    return sweep
+
+
+def main(argv=None):
+    import envs
+    import jax
+    from laifo_jax import loop
+    from laifo_jax.agent import SWEEPABLE
+    from laifo_jax.config import Config
+    from laifo_jax.expert_data import ExpertDataError, ExpertDataNotFound
+    from laifo_jax.policy import save_policy
+
+    args = build_parser(Config, ALGOS, sorted(envs.TASKS)).parse_args(argv)
+    if args.env not in envs.TASKS:
+        raise SystemExit(f"train.py: unknown --env {args.env!r}. Valid tasks: {', '.join(sorted(envs.TASKS))}.")
+    if args.algo not in ALGOS:
+        raise SystemExit(f"train.py: unknown --algo {args.algo!r}. Valid algorithms: {', '.join(ALGOS)}.")
+    if args.num_seeds < 1:
+        raise SystemExit(f"train.py: --num-seeds must be >= 1, got {args.num_seeds}.")
+    sweep = parse_sweep(args.sweep, SWEEPABLE)
+    on_cpu = jax.default_backend() == "cpu"
+    scale = args.scale or ("small" if on_cpu else "paper")
+
+    overrides = dict(SMALL_SCALE) if scale == "small" else {}
+    for f in dataclasses.fields(Config):
+        if f.name not in _OWN_FLAGS and getattr(args, f.name) is not None:
+            overrides[f.name] = getattr(args, f.name)
+    if args.frames is not None:
+        overrides["num_train_frames"] = args.frames
+    algo, observation = ALGOS[args.algo]
+    make = Config.for_task if observation == "pixels" else Config.for_states
+    try:
+        config = make(args.env, algo=algo, **overrides)
+    except ValueError as e:
+        raise SystemExit(f"train.py: {e}")
+
+    say = lambda msg: print(msg, file=sys.stderr, flush=True)
+    if scale == "small":
+        say("Small-scale run (--scale small, the default without a GPU): "
+            f"{config.num_train_frames} frames, {config.num_worlds} worlds per seed, batch "
+            f"{config.batch_size}, {config.episode_steps}-step episodes. This tests the pipeline; "
+            "its returns are not the paper's. Use --scale paper on a GPU.")
+
+    expert_path = args.expert or loop.default_expert_path(args.env)
+    try:
+        expert = None if algo == "rl" else loop.load_expert_buffer(config, expert_path, progress=say)
+    except ExpertDataNotFound:
+        raise SystemExit(
+            f"train.py: no expert data at {expert_path!r}. Pass --expert PATH, or write stand-in "
+            f"episodes with: python -m laifo_jax.rollout --env {args.env} --policy random "
+            f"--episodes {config.num_expert_episodes} --episode-steps {config.episode_steps} --out {expert_path}")
+    except (ExpertDataError, ValueError) as e:
+        raise SystemExit(f"train.py: {e}")
+
+    lane_info = loop.lanes(args.num_seeds, sweep)
+    for info in lane_info:
+        info["seed"] += args.seed
+    out_dir = args.out_dir or os.path.join("runs", f"{args.env}_{args.algo}_{time.strftime('%Y%m%d-%H%M%S')}")
+    argv_used = sys.argv[1:] if argv is None else list(argv)
+    command = " ".join(shlex.quote(a) for a in ["python", "train.py", *argv_used])
+    try:
+        log = loop.RunLog(out_dir, config, lane_info, command, overwrite=args.overwrite)
+    except FileExistsError as e:
+        raise SystemExit(f"train.py: {e}")
+    say(f"{args.algo} on {args.env}: {len(lane_info)} lane(s) {lane_info} on {jax.devices()[0].device_kind}; "
+        f"logging to {log.path}")
+    try:
+        ts, history = loop.train(config, expert, jax.random.key(0), lane_info, log=log, progress=say)
+    finally:
+        log.close()
+    final = history[-1]["eval_return"]
+    obs_shape = config.obs_shape if observation == "pixels" else (int(ts.env.obs.shape[-1]),)
+    for lane, info in enumerate(lane_info):
+        save_policy(os.path.join(out_dir, "policies", f"lane{lane}.npz"), ts.agent, obs_shape, lane=lane,
+                    lane_info=info, eval_return=float(final[lane]), frames=int(ts.frame))
+    say(f"done: final eval return per lane {[round(float(r), 1) for r in final]}; metrics in {log.path}, "
+        f"policies in {os.path.join(out_dir, 'policies')}")
+
+
+if __name__ == "__main__":
+    main()
