@@ -13,10 +13,12 @@ program. On a GPU the defaults are the paper's protocol (REFERENCE.md). On a CPU
 machine the default is `--scale small`, a few-minute pipeline run (fewer frames, worlds
 in parallel, smaller batch and buffer, short episodes): its returns mean nothing.
 
-Expert data: `--expert PATH` (default experts/TASK.npz), the format of
-laifo_jax/expert_data.py. Results: OUT_DIR/metrics.csv (one row per lane per
-evaluation), config.json, command.txt, and policies/laneK.npz (encoder + actor of each
-lane; `python -m laifo_jax.rollout --policy` rolls them out into expert data).
+Expert data: `--expert PATH`, the format of laifo_jax/expert_data.py. Without it,
+experts/TASK_{episodes}x{steps}_{size}px.npz, rendered from the package's shipped expert
+policy the first time it is needed (laifo_jax/experts.py). Results: OUT_DIR/metrics.csv (one row per lane per
+evaluation), config.json, command.txt, and policies/laneK_latest.npz and laneK_best.npz
+(encoder + actor of each lane after its latest and its best evaluation, rewritten as the
+run goes; `python -m laifo_jax.rollout --policy` rolls them out into expert data).
 """
 
 from __future__ import annotations
@@ -52,7 +54,8 @@ def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seeds are seed, seed+1, ...")
     p.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="one lane per value (times each seed); repeatable")
-    p.add_argument("--expert", default=None, help="expert data .npz (default experts/TASK.npz)")
+    p.add_argument("--expert", default=None, help="expert data .npz (default: experts/TASK_ExT_Spx.npz, rendered from the "
+                   "shipped expert if missing)")
     p.add_argument("--out-dir", default=None, help="default runs/TASK_ALGO_TIME")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out-dir")
     p.add_argument("--scale", choices=["paper", "small"], default=None,
@@ -94,6 +97,7 @@ def main(argv=None):
     from laifo_jax.agent import SWEEPABLE
     from laifo_jax.config import Config
     from laifo_jax.expert_data import ExpertDataError, ExpertDataNotFound
+    from laifo_jax.experts import ensure_expert_data
     from laifo_jax.policy import save_policy
 
     args = build_parser(Config, ALGOS, sorted(envs.TASKS)).parse_args(argv)
@@ -127,14 +131,17 @@ def main(argv=None):
             f"{config.batch_size}, {config.episode_steps}-step episodes. This tests the pipeline; "
             "its returns are not the paper's. Use --scale paper on a GPU.")
 
-    expert_path = args.expert or loop.default_expert_path(args.env)
+    expert_path = args.expert or loop.default_expert_path(config)
     try:
+        if algo != "rl" and args.expert is None:
+            ensure_expert_data(config, expert_path, progress=say)
         expert = None if algo == "rl" else loop.load_expert_buffer(config, expert_path, progress=say)
-    except ExpertDataNotFound:
+    except ExpertDataNotFound as e:
         raise SystemExit(
-            f"train.py: no expert data at {expert_path!r}. Pass --expert PATH, or write stand-in "
-            f"episodes with: python -m laifo_jax.rollout --env {args.env} --policy random "
-            f"--episodes {config.num_expert_episodes} --episode-steps {config.episode_steps} --out {expert_path}")
+            f"train.py: {e} For a pipeline test without an expert, write random stand-in episodes: "
+            f"python -m laifo_jax.rollout --env {args.env} --policy random --episodes "
+            f"{config.num_expert_episodes} --episode-steps {config.episode_steps} --frame-size "
+            f"{config.frame_size} --out {expert_path}")
     except (ExpertDataError, ValueError) as e:
         raise SystemExit(f"train.py: {e}")
 
@@ -150,17 +157,28 @@ def main(argv=None):
         raise SystemExit(f"train.py: {e}")
     say(f"{args.algo} on {args.env}: {len(lane_info)} lane(s) {lane_info} on {jax.devices()[0].device_kind}; "
         f"logging to {log.path}")
+    best = [-float("inf")] * len(lane_info)
+
+    def save_policies(ts, frame, returns):
+        # Latest and best-so-far policy of every lane, after every evaluation.
+        obs_shape = config.obs_shape if observation == "pixels" else (int(ts.env.obs.shape[-1]),)
+        for lane, info in enumerate(lane_info):
+            ret = float(returns[lane].mean())
+            names = ["latest"] + (["best"] if ret > best[lane] else [])
+            best[lane] = max(best[lane], ret)
+            for name in names:
+                save_policy(os.path.join(out_dir, "policies", f"lane{lane}_{name}.npz"), ts.agent, obs_shape,
+                            lane=lane, lane_info=info, eval_return=ret, frames=frame)
+
     try:
-        ts, history = loop.train(config, expert, jax.random.key(0), lane_info, log=log, progress=say)
+        ts, history = loop.train(config, expert, jax.random.key(0), lane_info, log=log, progress=say,
+                                 on_eval=save_policies)
     finally:
         log.close()
     final = history[-1]["eval_return"]
-    obs_shape = config.obs_shape if observation == "pixels" else (int(ts.env.obs.shape[-1]),)
-    for lane, info in enumerate(lane_info):
-        save_policy(os.path.join(out_dir, "policies", f"lane{lane}.npz"), ts.agent, obs_shape, lane=lane,
-                    lane_info=info, eval_return=float(final[lane]), frames=int(ts.frame))
     say(f"done: final eval return per lane {[round(float(r), 1) for r in final]}; metrics in {log.path}, "
-        f"policies in {os.path.join(out_dir, 'policies')}")
+        f"policies (laneK_latest.npz, laneK_best.npz) in "
+        f"{os.path.join(out_dir, 'policies')}")
 
 
 if __name__ == "__main__":

@@ -3,7 +3,6 @@
 import datetime
 import os
 import pathlib
-import platform
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -16,20 +15,9 @@ BENCHMARKS_MD = pathlib.Path(os.environ.get("LAIFO_BENCHMARKS_MD", ROOT / "BENCH
 
 
 def device_name() -> str:
-    import jax
+    from laifo_jax.provenance import device_description
 
-    dev = jax.devices()[0]
-    if dev.platform == "cpu":
-        cpu = platform.processor() or "CPU"
-        try:
-            for line in open("/proc/cpuinfo"):
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-        except OSError:
-            pass
-        return f"CPU: {cpu}, {jax.local_device_count()} JAX device, {len(os.sched_getaffinity(0))} cores"
-    return f"GPU: {dev.device_kind}"
+    return device_description()
 
 
 def today() -> str:

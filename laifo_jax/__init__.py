@@ -30,6 +30,8 @@ loop, seeds and sweeps as vmapped lanes: `laifo_jax.loop` (`Trainer`, `train`), 
 `laifo_jax.policy` saves and loads trained policies.
 """
 
+__version__ = "0.1.0"
+
 from laifo_jax import augment, distributions, expert_data, losses, networks, replay
 from laifo_jax.agent import (SWEEPABLE, ActorBatch, AgentState, CriticBatch, DiscriminatorBatch, act,
                              actor_step, critic_step, discriminator_step, imitation_reward, init,

@@ -8,11 +8,14 @@ Format (version 1), keys of a NumPy .npz archive (no pickled objects):
     actions       float32 [E, T, A]          optional (LAIL / BC need them, LAIfO doesn't)
     rewards       float32 [E, T]             optional, task reward of each step
     states        float32 [E, T+1, S]        optional, flat state observation at each frame
+    episode_returns float32 [E]              with rewards: each episode's undiscounted return
+    expert_return float32 (0-d array)        with rewards: the mean of episode_returns
     task          str  (0-d array)           e.g. "walker_walk"
     frame_size    int  (0-d array)           84
     camera        int  (0-d array)           camera id the frames were rendered from
     policy        str  (0-d array)           optional: what produced the episodes, e.g.
                                              "random" (a smoke-test stand-in, not an expert)
+    code_version  str  (0-d array)           optional: the laifo-jax version that wrote it
     format_version int (0-d array)           1
 
 `save_expert_data` validates first and writes atomically (temporary file in the target
@@ -53,6 +56,7 @@ class ExpertData:
     rewards: Optional[np.ndarray] = None  # float32 [E, T]
     states: Optional[np.ndarray] = None  # float32 [E, T+1, S]
     policy: str = "unknown"  # what produced the episodes ("random" is not an expert)
+    code_version: str = "unknown"
 
     @property
     def num_episodes(self) -> int:
@@ -80,6 +84,10 @@ def _scalar(arrays, key, kind, source):
         if v.dtype.kind != "U":
             raise ExpertDataError(f"{source}: '{key}' must be a str, got dtype {v.dtype}; {_REGENERATE}.")
         return str(v)
+    if kind == "float":
+        if v.dtype.kind != "f" or not np.isfinite(v):
+            raise ExpertDataError(f"{source}: '{key}' must be a finite float, got {v!r}; {_REGENERATE}.")
+        return float(v)
     if v.dtype.kind not in "iu":
         raise ExpertDataError(f"{source}: '{key}' must be an int, got dtype {v.dtype}; {_REGENERATE}.")
     return int(v)
@@ -127,6 +135,7 @@ def validate(arrays: dict, source: str = "expert data", task: Optional[str] = No
     stored_size = _scalar(arrays, "frame_size", "int", source)
     camera = _scalar(arrays, "camera", "int", source)
     policy = _scalar(arrays, "policy", "str", source) if "policy" in arrays else "unknown"
+    code_version = _scalar(arrays, "code_version", "str", source) if "code_version" in arrays else "unknown"
     if (h, w) != (stored_size, stored_size):
         raise ExpertDataError(f"{source}: frames are {h}x{w} but frame_size says {stored_size}; "
                               f"{_REGENERATE}.")
@@ -141,11 +150,23 @@ def validate(arrays: dict, source: str = "expert data", task: Optional[str] = No
     actions = _check_float(arrays, "actions", (e, t), 3, source)
     rewards = _check_float(arrays, "rewards", (e, t), 2, source)
     states = _check_float(arrays, "states", (e, t1), 3, source)
+    episode_returns = _check_float(arrays, "episode_returns", (e,), 1, source)
+    if episode_returns is not None:
+        if rewards is None:
+            raise ExpertDataError(f"{source}: has 'episode_returns' but no 'rewards'; {_REGENERATE}.")
+        if not np.allclose(episode_returns, rewards.sum(axis=1), rtol=1e-4, atol=1e-2):
+            raise ExpertDataError(f"{source}: 'episode_returns' do not match the sums of 'rewards'; "
+                                  f"the file is inconsistent: {_REGENERATE}.")
+    if "expert_return" in arrays:
+        expert_return = _scalar(arrays, "expert_return", "float", source)
+        if episode_returns is None or not np.isclose(expert_return, episode_returns.mean(), rtol=1e-4, atol=1e-2):
+            raise ExpertDataError(f"{source}: 'expert_return' {expert_return} is not the mean of "
+                                  f"'episode_returns'; the file is inconsistent: {_REGENERATE}.")
     if require_actions and actions is None:
         raise ExpertDataError(f"{source}: has no 'actions', which LAIL (algo='lail') needs; "
                               f"use algo='laifo' or collect expert data with actions.")
     return ExpertData(frames=frames, task=stored_task, camera=camera, actions=actions,
-                      rewards=rewards, states=states, policy=policy)
+                      rewards=rewards, states=states, policy=policy, code_version=code_version)
 
 
 def _to_arrays(data: ExpertData) -> dict:
@@ -156,12 +177,16 @@ def _to_arrays(data: ExpertData) -> dict:
         "camera": np.array(int(data.camera), np.int64),
         "format_version": np.array(FORMAT_VERSION, np.int64),
         "policy": np.array(str(data.policy)),
+        "code_version": np.array(str(data.code_version)),
     }
     for key in ("actions", "rewards", "states"):
         v = getattr(data, key)
         if v is not None:
             v = np.asarray(v)
             out[key] = v.astype(np.float32) if v.dtype.kind == "f" else v
+    if "rewards" in out and out["rewards"].ndim == 2:
+        out["episode_returns"] = out["rewards"].sum(axis=1, dtype=np.float64).astype(np.float32)
+        out["expert_return"] = np.array(out["episode_returns"].mean(), np.float32)
     return out
 
 

@@ -42,6 +42,7 @@ from laifo_jax import replay as replay_lib
 from laifo_jax.agent import SWEEPABLE, AgentState
 from laifo_jax.atomic import write_text_atomic
 from laifo_jax.config import Config
+from laifo_jax.provenance import code_version, device_description
 from laifo_jax.replay import ExpertBuffer, ReplayBuffer
 
 
@@ -280,7 +281,8 @@ class RunLog:
                 "or pass --overwrite to replace it.")
         self.lane_info = lane_info
         write_text_atomic(os.path.join(out_dir, "config.json"), json.dumps(
-            {"config": dataclasses.asdict(config), "lanes": lane_info}, indent=2) + "\n")
+            {"config": dataclasses.asdict(config), "lanes": lane_info, "command": command,
+             "device": device_description(), "code_version": code_version()}, indent=2) + "\n")
         write_text_atomic(os.path.join(out_dir, "command.txt"), command + "\n")
         self._file = open(self.path, "w", newline="")
         self._writer = None
@@ -306,9 +308,12 @@ class RunLog:
 
 
 def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[dict],
-          log: Optional[RunLog] = None, progress: Callable[[str], None] = None):
+          log: Optional[RunLog] = None, progress: Callable[[str], None] = None,
+          on_eval: Optional[Callable[[TrainState, int, np.ndarray], None]] = None):
     """Train all lanes for `config.num_train_frames` frames each; evaluate every
-    `eval_every_frames` (and at frame 0). Returns (final TrainState, list of eval dicts).
+    `eval_every_frames` (and at frame 0). `on_eval(ts, frame, returns [K, E])` runs after
+    each evaluation (train.py saves the policies there, so a run cut short keeps them).
+    Returns (final TrainState, list of eval dicts).
     """
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     cfg, k = config, len(lane_info)
@@ -336,6 +341,8 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
         if log is not None:
             log.write(frame, elapsed, fps, returns, summary, names)
         history.append({"frame": frame, "eval_return": returns.mean(axis=1), **summary})
+        if on_eval is not None:
+            on_eval(ts, frame, returns)
         progress(f"frame {frame:>9,}/{cfg.num_train_frames:,}  {fps:7.1f} frames/s per lane  "
                  f"eval return per lane: " + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))
         if steps >= total_steps:
@@ -357,8 +364,11 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
     return ts, history
 
 
-def default_expert_path(task: str) -> str:
-    return os.path.join("experts", f"{task}.npz")
+def default_expert_path(config: Config) -> str:
+    """experts/TASK_{episodes}x{steps}_{size}px.npz: named by what it holds, so a small-scale
+    cache is never mistaken for the paper's 100 episodes of 1000 steps."""
+    return os.path.join("experts", f"{config.task_name}_{config.num_expert_episodes}x{config.episode_steps}_"
+                                   f"{config.frame_size}px.npz")
 
 
 def load_expert_buffer(config: Config, path: str, progress: Callable[[str], None] = None) -> ExpertBuffer:

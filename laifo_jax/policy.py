@@ -22,6 +22,7 @@ from laifo_jax.agent import AgentState
 from laifo_jax.atomic import write_atomic
 from laifo_jax.config import Config
 from laifo_jax.networks import Networks
+from laifo_jax.provenance import code_version
 
 FORMAT_VERSION = 1
 
@@ -34,17 +35,21 @@ def _lane(tree, lane):
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[lane] if lane is not None else np.asarray(x), tree)
 
 
-def save_policy(path, state: AgentState, obs_shape, lane=None, **info) -> None:
-    """Write the encoder and actor of `state` (of lane `lane` when it is vmapped)."""
-    cfg = state.config
+def _write(path, encoder, actor, meta: dict) -> None:
     arrays = {}
-    for name in ("encoder", "actor"):
-        flat = traverse_util.flatten_dict(_lane(getattr(state, name), lane), sep="/")
-        arrays.update({f"{name}/{k}": v.astype(np.float32) for k, v in flat.items()})
-    meta = {"format_version": FORMAT_VERSION, "config": dataclasses.asdict(cfg),
-            "obs_shape": list(obs_shape), "action_dim": state.action_dim, **info}
+    for name, tree in (("encoder", encoder), ("actor", actor)):
+        flat = traverse_util.flatten_dict(tree, sep="/") if tree else {}
+        arrays.update({f"{name}/{k}": np.asarray(v, np.float32) for k, v in flat.items()})
     arrays["meta"] = np.array(json.dumps(meta))
     write_atomic(path, lambda f: np.savez_compressed(f, **arrays))
+
+
+def save_policy(path, state: AgentState, obs_shape, lane=None, **info) -> None:
+    """Write the encoder and actor of `state` (of lane `lane` when it is vmapped)."""
+    meta = {"format_version": FORMAT_VERSION, "config": dataclasses.asdict(state.config),
+            "obs_shape": list(obs_shape), "action_dim": state.action_dim, "lane": lane,
+            "code_version": code_version(), **info}
+    _write(path, _lane(state.encoder, lane), _lane(state.actor, lane), meta)
 
 
 @dataclasses.dataclass
@@ -67,6 +72,10 @@ class Policy:
             raise ValueError(f"Policy of {self.meta['config']['task_name']}: observations must be "
                              f"[N, {', '.join(map(str, self.obs_shape))}], got {tuple(obs.shape)}.")
         return self._act(self.encoder, self.actor, obs)
+
+    def save(self, path, **info) -> None:
+        """Write this policy to `path` with `info` added to its metadata (atomically)."""
+        _write(path, self.encoder, self.actor, {**self.meta, **info})
 
 
 def load_policy(path, task: str | None = None) -> Policy:

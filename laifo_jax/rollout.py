@@ -17,6 +17,7 @@ import numpy as np
 
 import envs
 from laifo_jax.expert_data import ExpertData, save_expert_data
+from laifo_jax.provenance import code_version
 
 # policy(state_obs [N, S], pixels [N, H, W, 3*stack], key) -> actions [N, A] in [-1, 1]
 Policy = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
@@ -35,31 +36,45 @@ def saved_policy(path, task: str) -> Policy:
     return lambda obs, pixels, key: policy(obs if on_states else pixels)
 
 
+def _run(env, policy: Policy, key: jax.Array, episode_steps: int):
+    """One episode per world: (reset state, per-step (frame, action, reward, state)), time-major."""
+    k_reset, k_act = jax.random.split(key)
+    s0 = env.reset(k_reset)
+
+    def body(s, k):
+        action = policy(s.obs, s.pixels, k)
+        s = env.step(s, action)
+        return s, (s.last_frame, action, s.reward, s.last_obs)
+
+    _, steps = jax.lax.scan(body, s0, jax.random.split(k_act, episode_steps))
+    return s0, steps
+
+
 def rollout(task: str, policy: Policy, num_episodes: int, key: jax.Array, episode_steps: int = 1000,
             frame_size: int = 84, policy_name: str = "unknown") -> ExpertData:
     """`num_episodes` episodes of `policy`: frames, actions, rewards and states."""
     env = envs.make(task, num_episodes, frame_size=frame_size, episode_steps=episode_steps)
-    k_reset, k_act = jax.random.split(key)
 
     @jax.jit
-    def run(k_reset, k_act):
-        s0 = env.reset(k_reset)
-
-        def body(s, k):
-            action = policy(s.obs, s.pixels, k)
-            s = env.step(s, action)
-            return s, (s.last_frame, action, s.reward, s.last_obs)
-
-        _, (frames, actions, rewards, states) = jax.lax.scan(
-            body, s0, jax.random.split(k_act, episode_steps))
+    def run(key):
+        s0, (frames, actions, rewards, states) = _run(env, policy, key, episode_steps)
         frames = jnp.concatenate([s0.pixels[None, ..., -3:], frames], axis=0)
         states = jnp.concatenate([s0.obs[None], states], axis=0)
         return [jnp.swapaxes(x, 0, 1) for x in (frames, actions, rewards, states)]
 
-    frames, actions, rewards, states = jax.device_get(run(k_reset, k_act))
+    frames, actions, rewards, states = jax.device_get(run(key))
     return ExpertData(frames=np.asarray(frames), task=task, camera=env.task.camera,
                       actions=np.asarray(actions), rewards=np.asarray(rewards),
-                      states=np.asarray(states), policy=policy_name)
+                      states=np.asarray(states), policy=policy_name, code_version=code_version())
+
+
+def episode_returns(task: str, policy: Policy, num_episodes: int, key: jax.Array,
+                    episode_steps: int = 1000) -> np.ndarray:
+    """[num_episodes] returns of a state-based `policy`, without rendering (same episodes as
+    `rollout` with the same key: rendering does not touch the physics)."""
+    env = envs.make(task, num_episodes, render=False, episode_steps=episode_steps)
+    run = jax.jit(lambda key: _run(env, policy, key, episode_steps)[1][2].sum(axis=0))
+    return np.asarray(run(key))
 
 
 def main(argv=None):

@@ -51,6 +51,16 @@ def test_round_trip(tmp_path, compress):
     assert sorted(os.listdir(path.parent)) == ["walker_walk.npz"]  # no temp file left
 
 
+def test_metadata_is_written_and_checked(tmp_path):
+    path = tmp_path / "w.npz"
+    save_expert_data(path, make_data(policy="expert.npz", code_version="laifo-jax 0.1.0 (git abc)"))
+    with np.load(path) as z:
+        np.testing.assert_allclose(z["episode_returns"], make_data().rewards.sum(1), rtol=1e-6)
+        np.testing.assert_allclose(z["expert_return"], make_data().rewards.sum(1).mean(), rtol=1e-6)
+    got = load_expert_data(path)
+    assert got.policy == "expert.npz" and got.code_version == "laifo-jax 0.1.0 (git abc)"
+
+
 def test_frames_only_and_float64_is_stored_as_float32(tmp_path):
     path = tmp_path / "x.npz"
     save_expert_data(path, make_data(actions=None, rewards=None, states=None, camera=2))
@@ -115,6 +125,11 @@ def test_truncated_and_garbage_files(tmp_path):
     (dict(task=np.array(3)), "'task' must be a str"),
     (dict(camera=np.array("front")), "'camera' must be an int"),
     (dict(format_version=np.array(2)), "format_version 2"),
+    (dict(episode_returns=np.zeros(E, np.float32)), "'episode_returns' do not match the sums of 'rewards'"),
+    (dict(episode_returns=np.zeros(E + 1, np.float32)), "'episode_returns' has shape"),
+    (dict(rewards=None, episode_returns=np.zeros(E, np.float32)), "'episode_returns' but no 'rewards'"),
+    (dict(expert_return=np.array(5.0, np.float32)), "'expert_return' 5.0 is not the mean"),
+    (dict(code_version=np.array(1)), "'code_version' must be a str"),
 ])
 def test_validation_errors_name_the_file(tmp_path, changes, match):
     path = write_raw(tmp_path / "bad.npz", **changes)

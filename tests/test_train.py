@@ -82,7 +82,7 @@ def test_refuses_to_overwrite_a_run(tmp_path, expert_file):
     (["--sweep", "hidden_dim=1,2"], "cannot be swept; choose one of lr"),
     (["--sweep", "lr"], "NAME=V1,V2"),
     (["--num-worlds", "3"], "Config.num_worlds=3"),
-    (["--expert", "/nonexistent/x.npz"], "no expert data at '/nonexistent/x.npz'.*laifo_jax.rollout"),
+    (["--expert", "/nonexistent/x.npz"], "expert data file '/nonexistent/x.npz' does not exist.*laifo_jax.rollout"),
 ])
 def test_bad_input_names_the_problem(tmp_path, args, match):
     with pytest.raises(SystemExit, match=match):
@@ -144,12 +144,12 @@ def test_state_based_algos_share_the_loop(tmp_path, expert_file, algo):
 
 
 def test_saved_expert_policy_rolls_out_into_expert_data(tmp_path, expert_file):
-    """train.py --algo expert -> policies/lane0.npz -> rollout --policy -> expert data with states."""
+    """train.py --algo expert -> policies/lane0_best.npz -> rollout --policy -> expert data with states."""
     from laifo_jax.policy import PolicyError, load_policy
 
     out = tmp_path / "run"
     train.main(["--env", TASK, "--algo", "expert", "--out-dir", str(out), *TINY])
-    policy_path = out / "policies" / "lane0.npz"
+    policy_path = out / "policies" / "lane0_best.npz"
     policy = load_policy(policy_path, task=TASK)
     assert policy.obs_shape == (5,) and policy.action_dim == 1 and np.isfinite(policy.meta["eval_return"])
     action = np.asarray(policy(np.zeros((3, 5), np.float32)))

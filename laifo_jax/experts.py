@@ -1,0 +1,182 @@
+"""Experts: state-based DDPG policies shipped in the package, and expert videos from them.
+
+As in the paper, an expert is DDPG on the fully observable states (our own DDPG: the
+LAIfO update with an identity encoder and the task reward, `train.py --algo expert`).
+
+    python train.py --env cheetah_run --algo expert --hidden-dim 256 --num-worlds 16
+    python -m laifo_jax.experts ship runs/cheetah_run_expert_...   # best policy -> package
+    python -m laifo_jax.experts table                             # -> results/experts.md
+
+`ship` takes the run's best policy (by its training evaluations), measures its return
+over 100 mean-action episodes and stores it as `laifo_jax/expert_policies/TASK.npz`, with
+how it was made (frames, training time, card, code version) in its metadata.
+When `train.py` needs expert videos that are not on disk, `ensure_expert_data` renders
+them from the shipped expert through the same envs and renderer as the agent, and caches
+them (atomically) where they were looked for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import glob
+import json
+import os
+import pathlib
+from typing import Callable, Optional
+
+import jax
+import numpy as np
+
+from laifo_jax.config import EXPERT_RETURNS, Config
+from laifo_jax.expert_data import ExpertDataNotFound, save_expert_data
+from laifo_jax.policy import load_policy
+
+SHIPPED_DIR = pathlib.Path(__file__).with_name("expert_policies")
+_RESULTS_MD = os.path.join("results", "experts.md")
+_TARGET = 0.9  # an expert is "done" at >= 90% of the paper's expert return
+
+
+def shipped_policy_path(task: str) -> pathlib.Path:
+    return SHIPPED_DIR / f"{task}.npz"
+
+
+def shipped_tasks() -> list[str]:
+    return sorted(p.stem for p in SHIPPED_DIR.glob("*.npz"))
+
+
+def ensure_expert_data(config: Config, path: str, progress: Callable[[str], None] = print) -> bool:
+    """Render `config.num_expert_episodes` episodes of the shipped expert into `path` if no
+    file is there (True if it rendered). Never touches an existing file."""
+    from laifo_jax.rollout import rollout, saved_policy
+
+    if os.path.exists(path):
+        return False
+    task = config.task_name
+    source = shipped_policy_path(task)
+    if not source.exists():
+        raise ExpertDataNotFound(
+            f"no expert data at {path!r}, and no shipped expert for {task!r} to render it from "
+            f"(shipped: {', '.join(shipped_tasks()) or 'none'}). Train one: `python train.py --env {task} "
+            f"--algo expert`, then `python -m laifo_jax.experts ship RUN_DIR`; or pass --expert PATH.")
+    e, t = config.num_expert_episodes, config.episode_steps
+    progress(f"rendering {e} expert episodes of {t} steps at {config.frame_size}x{config.frame_size} "
+             f"from the shipped expert {source} into {path} (once; later runs reuse it)")
+    data = rollout(task, saved_policy(source, task), e, jax.random.key(0), t, config.frame_size,
+                   policy_name=f"shipped expert {source.name}")
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    save_expert_data(path, data)
+    progress(f"wrote {path}: expert return {data.returns.mean():.1f} +- {data.returns.std():.1f}")
+    return True
+
+
+def _best_policy(run_dir: str):
+    paths = sorted(glob.glob(os.path.join(run_dir, "policies", "lane*_best.npz")))
+    if not paths:
+        raise FileNotFoundError(f"{run_dir!r} has no policies/lane*_best.npz; is it a train.py run directory?")
+    policies = [(load_policy(p), p) for p in paths]
+    return max(policies, key=lambda pp: pp[0].meta["eval_return"])
+
+
+def _elapsed_at(run_dir: str, lane: int, frame: int) -> Optional[float]:
+    """Seconds from the start of training to the evaluation of `lane` at `frame`."""
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        for row in csv.DictReader(f):
+            if int(row["lane"]) == lane and int(row["frame"]) == frame:
+                return float(row["elapsed_s"])
+    return None
+
+
+def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bool = False,
+         progress: Callable[[str], None] = print) -> dict:
+    """Measure the best policy of an expert run over `episodes` episodes and store it (by
+    default as the package's shipped expert). Refuses to replace a better shipped expert
+    unless `force`."""
+    from laifo_jax.rollout import episode_returns, saved_policy
+
+    with open(os.path.join(run_dir, "config.json")) as f:
+        run = json.load(f)
+    cfg = Config(**run["config"])
+    if cfg.algo != "rl" or cfg.observation != "states":
+        raise ValueError(f"{run_dir!r} is a {cfg.algo!r} run on {cfg.observation!r}; experts come from "
+                         "`train.py --algo expert` runs (DDPG on states).")
+    policy, path = _best_policy(run_dir)
+    task = cfg.task_name
+    progress(f"{task}: best policy {path} (training eval {policy.meta['eval_return']:.1f} at frame "
+             f"{policy.meta['frames']:,}); measuring {episodes} episodes")
+    returns = episode_returns(task, saved_policy(path, task), episodes, jax.random.key(12345), cfg.episode_steps)
+    out = out or str(shipped_policy_path(task))
+    if os.path.exists(out) and not force:
+        old = load_policy(out).meta.get("expert_return_mean", -np.inf)
+        if old > returns.mean():
+            raise FileExistsError(f"{out} holds a better expert ({old:.1f} > {returns.mean():.1f}); "
+                                  "pass force=True (--force) to replace it anyway.")
+    from laifo_jax.provenance import device_description
+
+    info = {
+        "expert_return_mean": float(returns.mean()), "expert_return_std": float(returns.std()),
+        "expert_episodes": int(episodes), "train_frames": int(policy.meta["frames"]),
+        "train_seconds": _elapsed_at(run_dir, int(policy.meta["lane"]), int(policy.meta["frames"])),
+        "train_device": run.get("device", "unknown"), "train_command": run.get("command", "unknown"),
+        "measured_on": device_description(), "shipped_date": datetime.date.today().isoformat(),
+    }
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+    policy.save(out, **info)
+    progress(f"{task}: expert return over {episodes} episodes {info['expert_return_mean']:.1f} +- "
+             f"{info['expert_return_std']:.1f} (paper {EXPERT_RETURNS.get(task, float('nan')):.0f}); wrote {out}")
+    return info
+
+
+def table(policy_dir: pathlib.Path = SHIPPED_DIR) -> str:
+    """Markdown table of the shipped experts against the paper's expert returns."""
+    rows = ["| task | expert return (100 episodes, mean action) | paper | % of paper | status | "
+            "training frames | training time (min) | card | date |", "|---|---|---|---|---|---|---|---|---|"]
+    tasks = list(EXPERT_RETURNS) + sorted({p.stem for p in pathlib.Path(policy_dir).glob("*.npz")} - set(EXPERT_RETURNS))
+    for task in tasks:
+        path = pathlib.Path(policy_dir) / f"{task}.npz"
+        paper = EXPERT_RETURNS.get(task)
+        paper_s = f"{paper:.0f}" if paper else "-"
+        if not path.exists():
+            rows.append(f"| {task} | - | {paper_s} | - | not yet | - | - | - | - |")
+            continue
+        m = load_policy(path).meta
+        mean = m["expert_return_mean"]
+        pct = f"{100 * mean / paper:.0f}%" if paper else "-"
+        status = "done" if paper and mean >= _TARGET * paper else ("short of 90%" if paper else "done")
+        minutes = "-" if m.get("train_seconds") is None else f"{m['train_seconds'] / 60:.1f}"
+        rows.append(f"| {task} | {mean:.1f} +- {m['expert_return_std']:.1f} | {paper_s} | {pct} | {status} | "
+                    f"{m['train_frames']:,} | {minutes} | {m['train_device']} | {m['shipped_date']} |")
+    return "\n".join(rows) + "\n"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("ship", help="store a run's best policy as the task's shipped expert")
+    s.add_argument("run_dir")
+    s.add_argument("--episodes", type=int, default=100)
+    s.add_argument("--out", default=None, help="default: laifo_jax/expert_policies/TASK.npz")
+    s.add_argument("--force", action="store_true", help="replace a shipped expert even if it is better")
+    t = sub.add_parser("table", help="write the shipped experts' table (results/experts.md)")
+    t.add_argument("--out", default=_RESULTS_MD)
+    args = p.parse_args(argv)
+    if args.command == "ship":
+        try:
+            ship(args.run_dir, args.episodes, args.out, args.force)
+        except (FileNotFoundError, FileExistsError, ValueError) as e:
+            raise SystemExit(f"experts ship: {e}")
+    else:
+        from laifo_jax.atomic import write_text_atomic
+
+        body = ("# Shipped experts\n\nGenerated by `python -m laifo_jax.experts table` from the metadata of "
+                "`laifo_jax/expert_policies/*.npz`. Each expert is DDPG on states (`train.py --algo expert`); "
+                "its return is measured over 100 episodes of 1000 steps with the mean action. \"done\" means "
+                f"at least {_TARGET:.0%} of the paper's expert return.\n\n" + table())
+        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+        write_text_atomic(args.out, body)
+        print(body)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,40 @@
+"""Where a file came from: the code version and the device, recorded in what we write."""
+
+from __future__ import annotations
+
+import functools
+import os
+import platform
+import subprocess
+
+
+@functools.lru_cache(maxsize=None)
+def code_version() -> str:
+    """'laifo-jax 0.1.0' plus the git commit (and '+dirty') when run from a checkout."""
+    from laifo_jax import __version__
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    try:
+        commit = subprocess.run(["git", "-C", root, "rev-parse", "--short=12", "HEAD"], capture_output=True,
+                                text=True, timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return f"laifo-jax {__version__}"
+    return f"laifo-jax {__version__} (git {commit}{'+dirty' if dirty else ''})"
+
+
+def device_description() -> str:
+    """The card or CPU JAX runs on, e.g. 'GPU: NVIDIA H100 80GB HBM3'."""
+    import jax
+
+    dev = jax.devices()[0]
+    if dev.platform != "cpu":
+        return f"GPU: {dev.device_kind}"
+    cpu = platform.processor() or "CPU"
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return f"CPU: {cpu}, {jax.local_device_count()} JAX device, {len(os.sched_getaffinity(0))} cores"

@@ -1,0 +1,126 @@
+"""Experts: shipping a run's best policy, the experts table, rendering expert videos from a
+shipped expert, and the policies shipped in the package."""
+
+import json
+import os
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+import envs
+import train
+from laifo_jax import experts, rollout
+from laifo_jax.config import Config
+from laifo_jax.expert_data import ExpertDataNotFound, load_expert_data
+from laifo_jax.policy import load_policy
+from tests.test_train import TASK, TINY
+
+quiet = lambda msg: None
+
+
+@pytest.fixture(scope="module")
+def expert_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("expert_run") / "run"
+    train.main(["--env", TASK, "--algo", "expert", "--num-seeds", "2", "--out-dir", str(run), *TINY])
+    return run
+
+
+@pytest.fixture(scope="module")
+def shipped_once(tmp_path_factory, expert_run):
+    directory = tmp_path_factory.mktemp("shipped")
+    experts.ship(str(expert_run), episodes=3, out=str(directory / f"{TASK}.npz"), progress=quiet)
+    return directory
+
+
+@pytest.fixture
+def shipped(tmp_path, shipped_once, monkeypatch):
+    """A package expert directory holding one expert shipped from `expert_run`."""
+    directory = tmp_path / "expert_policies"
+    shutil.copytree(shipped_once, directory)
+    monkeypatch.setattr(experts, "SHIPPED_DIR", directory)
+    return directory
+
+
+def test_ship_stores_the_best_lane_with_its_measured_return(expert_run, shipped):
+    meta = load_policy(shipped / f"{TASK}.npz", task=TASK).meta
+    best = max(load_policy(p).meta["eval_return"] for p in expert_run.glob("policies/lane*_best.npz"))
+    assert meta["eval_return"] == best
+    assert meta["expert_episodes"] == 3 and np.isfinite(meta["expert_return_mean"])
+    assert meta["train_seconds"] >= 0 and meta["train_frames"] == meta["frames"]
+    run = json.loads((expert_run / "config.json").read_text())
+    assert meta["train_device"] == run["device"] and meta["train_command"].startswith("python train.py")
+    assert meta["code_version"].startswith("laifo-jax ")
+
+
+def test_ship_refuses_to_replace_a_better_expert_and_rejects_other_runs(expert_run, shipped, tmp_path):
+    path = shipped / f"{TASK}.npz"
+    policy = load_policy(path)
+    policy.save(path, expert_return_mean=1e6)
+    with pytest.raises(FileExistsError, match="holds a better expert"):
+        experts.ship(str(expert_run), episodes=3, progress=quiet)
+    assert load_policy(path).meta["expert_return_mean"] == 1e6  # untouched
+    experts.ship(str(expert_run), episodes=3, force=True, progress=quiet)
+    assert load_policy(path).meta["expert_return_mean"] < 1e6
+    not_a_run = tmp_path / "not_a_run"
+    not_a_run.mkdir()
+    (not_a_run / "config.json").write_text(json.dumps({"config": {"task_name": TASK, "algo": "rl",
+                                                                  "observation": "states", "augment": False,
+                                                                  "frame_stack": 1}}))
+    with pytest.raises(SystemExit, match="has no policies/lane"):
+        experts.main(["ship", str(not_a_run)])
+    (not_a_run / "config.json").write_text(json.dumps({"config": {"task_name": TASK, "algo": "laifo"}}))
+    with pytest.raises(SystemExit, match="'laifo' run on 'pixels'; experts come from"):
+        experts.main(["ship", str(not_a_run)])
+
+
+def test_returns_without_rendering_equal_the_rendered_rollout(shipped):
+    policy = rollout.saved_policy(shipped / f"{TASK}.npz", TASK)
+    key = jax.random.key(3)
+    rendered = rollout.rollout(TASK, policy, 3, key, episode_steps=30, frame_size=32)
+    np.testing.assert_allclose(rollout.episode_returns(TASK, policy, 3, key, episode_steps=30),
+                               rendered.returns, rtol=1e-5)
+
+
+def test_table_has_every_paper_task_and_marks_what_is_shipped(shipped):
+    text = experts.table(shipped)
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines()[2:]}
+    assert set(rows) >= {"cheetah_run", "walker_walk", "cup_catch", TASK}
+    assert "not yet" in rows["cheetah_run"]
+    mean = load_policy(shipped / f"{TASK}.npz").meta["expert_return_mean"]
+    assert f"{mean:.1f} +-" in rows[TASK] and "| 881 |" in rows[TASK]
+    assert ("done" if mean >= 0.9 * 881 else "short of 90%") in rows[TASK]
+
+
+def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, tmp_path):
+    cfg = Config.for_task(TASK, num_expert_episodes=2, episode_steps=30, frame_size=32)
+    path = str(tmp_path / "cache" / "e.npz")
+    assert experts.ensure_expert_data(cfg, path, progress=quiet)
+    data = load_expert_data(path, task=TASK, frame_size=32)
+    assert data.num_episodes == 2 and data.episode_steps == 30
+    assert data.policy == f"shipped expert {TASK}.npz" and data.code_version.startswith("laifo-jax")
+    before = os.stat(path).st_mtime_ns
+    assert not experts.ensure_expert_data(cfg, path, progress=quiet)
+    assert os.stat(path).st_mtime_ns == before
+    with pytest.raises(ExpertDataNotFound, match="no shipped expert for 'walker_walk'.*--algo expert"):
+        experts.ensure_expert_data(cfg.replace(task_name="walker_walk"), str(tmp_path / "w.npz"), progress=quiet)
+
+
+def test_train_renders_and_caches_the_default_expert_data(shipped, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    train.main(["--env", TASK, "--algo", "dacfo", "--out-dir", "run", *TINY])
+    cached = tmp_path / "experts" / f"{TASK}_2x30_32px.npz"
+    assert load_expert_data(cached, task=TASK).policy.startswith("shipped expert")
+    assert (tmp_path / "run" / "metrics.csv").exists()
+
+
+@pytest.mark.parametrize("task", experts.shipped_tasks())
+def test_shipped_policies_load_and_act(task):
+    policy = load_policy(experts.shipped_policy_path(task), task=task)
+    env = envs.make(task, 2, render=False)
+    assert policy.obs_shape == (env.observation_size,) and policy.action_dim == env.action_size
+    state = env.reset(jax.random.key(0))
+    action = np.asarray(policy(state.obs))
+    assert action.shape == (2, env.action_size) and np.all(np.isfinite(action)) and np.all(np.abs(action) <= 1)
+    assert policy.meta["expert_episodes"] == 100 and np.isfinite(policy.meta["expert_return_mean"])
