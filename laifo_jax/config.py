@@ -12,6 +12,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from laifo_jax.paper import EXPERT_RETURNS  # noqa: F401  (re-exported: Config users need it)
+
 # What the discriminator sees: (z, z') for "laifo", (z, a) for "lail"; "rl" has no
 # discriminator and learns from the task reward alone (the state-based expert, DrQ-v2).
 ALGOS = ("laifo", "lail", "rl")
@@ -32,14 +34,6 @@ _SCHEDULE_STEPS = {"easy": 100_000, "medium": 500_000, "hard": 2_000_000}
 # Frame budgets of the paper (1M, 3M for the harder ones). Humanoid/dog are not in the
 # paper's tables; their budget is the reference's hard.yaml (10.1M incl. seed frames).
 _THREE_M = ("walker_run", "hopper_hop", "cheetah_run", "quadruped_walk", "quadruped_run")
-
-# Expert returns reported by the paper (normalisation and the 75%-of-expert threshold).
-EXPERT_RETURNS = {
-    "cup_catch": 980.0, "finger_spin": 932.0, "cartpole_swingup": 881.0,
-    "cartpole_balance": 990.0, "pendulum_swingup": 845.0, "walker_walk": 960.0,
-    "walker_stand": 980.0, "walker_run": 640.0, "hopper_stand": 920.0, "hopper_hop": 217.0,
-    "quadruped_walk": 970.0, "quadruped_run": 950.0, "cheetah_run": 900.0,
-}
 
 TASKS = _EASY + _MEDIUM + _HARD
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import datetime
 import itertools
 import json
 import math
@@ -282,7 +283,8 @@ class RunLog:
         self.lane_info = lane_info
         write_text_atomic(os.path.join(out_dir, "config.json"), json.dumps(
             {"config": dataclasses.asdict(config), "lanes": lane_info, "command": command,
-             "device": device_description(), "code_version": code_version()}, indent=2) + "\n")
+             "device": device_description(), "code_version": code_version(),
+             "started": datetime.datetime.now().isoformat(timespec="seconds")}, indent=2) + "\n")
         write_text_atomic(os.path.join(out_dir, "command.txt"), command + "\n")
         self._file = open(self.path, "w", newline="")
         self._writer = None

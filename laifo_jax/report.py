@@ -1,0 +1,227 @@
+"""Results table and learning curves, regenerated from run directories.
+
+    python -m laifo_jax.report results/
+
+Every directory under `results/` holding a `metrics.csv` and `config.json` (as train.py
+writes them) is a run. Lanes are grouped by task and algorithm (the `train.py --algo`
+name, with "_no_gp" for a zero gradient penalty and "+reward" for the RL+V-IfO
+objective), over every run of that pair, so seeds may come from several runs. Writes
+`results/README.md` (final return mean +- std over lanes next to the paper's value,
+return normalised by the expert, frames and wall-clock to 75% of the expert return, card
+and date) and `results/plots/TASK.png` (return vs frames and vs wall-clock, mean and
+min-max over lanes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import csv
+import dataclasses
+import json
+import math
+import os
+from typing import Optional
+
+import numpy as np
+
+from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF
+
+_THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's return
+
+
+@dataclasses.dataclass
+class Lane:
+    """One lane of one run: its evaluation curve."""
+
+    run: str
+    task: str
+    algo: str
+    frames: np.ndarray  # [evals]
+    elapsed_s: np.ndarray  # [evals]
+    returns: np.ndarray  # [evals]
+    target_frames: int
+    device: str
+    started: str
+
+
+def algo_name(config: dict, lane: dict) -> str:
+    """train.py's --algo name of a lane, from its run's config and its swept values."""
+    base = {("laifo", "pixels"): "laifo", ("lail", "pixels"): "lail", ("laifo", "states"): "dacfo",
+            ("lail", "states"): "dac", ("rl", "states"): "expert", ("rl", "pixels"): "drqv2"}
+    name = base.get((config["algo"], config.get("observation", "pixels")), config["algo"])
+    if name in ("laifo", "lail", "dac", "dacfo"):
+        if config.get("task_reward"):
+            name += "+reward"
+        if float(lane.get("grad_penalty", config.get("grad_penalty", 10.0))) == 0.0:
+            name += "_no_gp"
+    return name
+
+
+def read_run(run_dir: str) -> list[Lane]:
+    with open(os.path.join(run_dir, "config.json")) as f:
+        run = json.load(f)
+    config, lane_info = run["config"], run["lanes"]
+    rows = collections.defaultdict(list)
+    with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
+        for row in csv.DictReader(f):
+            try:
+                rows[int(row["lane"])].append((int(row["frame"]), float(row["elapsed_s"]), float(row["eval_return"])))
+            except (KeyError, TypeError, ValueError):
+                continue  # a row cut off by a killed run
+    lanes = []
+    for i, info in enumerate(lane_info):
+        if not rows[i]:
+            continue
+        frames, elapsed, returns = (np.asarray(c) for c in zip(*sorted(rows[i])))
+        lanes.append(Lane(run=run_dir, task=config["task_name"], algo=algo_name(config, info), frames=frames,
+                          elapsed_s=elapsed, returns=returns, target_frames=int(config["num_train_frames"]),
+                          device=run.get("device", "unknown"), started=run.get("started", "")[:10]))
+    return lanes
+
+
+def find_runs(root: str) -> list[str]:
+    return sorted(d for d, _, files in os.walk(root) if "metrics.csv" in files and "config.json" in files)
+
+
+def expert_return(task: str) -> Optional[float]:
+    """Our shipped expert's measured return if there is one, else the paper's."""
+    from laifo_jax.experts import shipped_policy_path
+
+    path = shipped_policy_path(task)
+    if path.exists():
+        from laifo_jax.policy import load_policy
+
+        return float(load_policy(path).meta["expert_return_mean"])
+    return EXPERT_RETURNS.get(task)
+
+
+def _to_threshold(lanes: list[Lane], target: float):
+    """Per lane: (frames, seconds) of the first evaluation at >= target, or None."""
+    out = []
+    for lane in lanes:
+        hit = np.nonzero(lane.returns >= target)[0]
+        out.append(None if not hit.size else (lane.frames[hit[0]], lane.elapsed_s[hit[0]]))
+    return out
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.0f}" if abs(x) >= 100 else f"{x:.1f}"
+
+
+def table(lanes: list[Lane]) -> str:
+    groups = collections.defaultdict(list)
+    for lane in lanes:
+        groups[(lane.task, lane.algo)].append(lane)
+    order = {t: i for i, t in enumerate(EXPERT_RETURNS)}
+    lines = ["| task | algo | lanes | frames | final return | paper | paper table | normalised | "
+             "to 75% of expert: frames | wall-clock (min) | card | date |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (task, algo), group in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99), kv[0])):
+        final = np.array([lane.returns[-1] for lane in group])
+        reached = min(int(lane.frames[-1]) for lane in group)
+        target = max(lane.target_frames for lane in group)
+        frames = f"{reached:,}" + ("" if reached >= target else f" of {target:,} (cut short)")
+        base = algo.replace("+reward", "")
+        paper = RESULTS.get(base, {}).get(task) if "+reward" not in algo else None
+        paper_s = f"{_fmt(paper[0])} +- {_fmt(paper[1])}" if paper else "-"
+        expert = expert_return(task)
+        norm = f"{final.mean() / expert:.2f}" if expert else "-"
+        hits = _to_threshold(group, _THRESHOLD * expert) if expert else []
+        done = [h for h in hits if h is not None]
+        if done:
+            f75 = f"{np.mean([h[0] for h in done]):,.0f} ({len(done)}/{len(group)} lanes)"
+            t75 = f"{np.mean([h[1] for h in done]) / 60:.1f}"
+        else:
+            f75, t75 = ("not reached" if expert else "-"), "-"
+        devices = ", ".join(sorted({lane.device for lane in group}))
+        dates = ", ".join(sorted({lane.started for lane in group if lane.started}))
+        lines.append(f"| {task} | {algo} | {len(group)} | {frames} | {_fmt(final.mean())} +- {_fmt(final.std())} | "
+                     f"{paper_s} | {TABLE_OF.get(base, '-') if paper else '-'} | {norm} | {f75} | {t75} | "
+                     f"{devices} | {dates} |")
+    return "\n".join(lines) + "\n"
+
+
+def _curve(lanes: list[Lane], x: str):
+    """Mean and min-max of the lanes' returns on a common x grid (the shortest lane's)."""
+    n = min(len(lane.returns) for lane in lanes)
+    xs = np.mean([getattr(lane, x)[:n] for lane in lanes], axis=0)
+    ys = np.stack([lane.returns[:n] for lane in lanes])
+    return xs, ys.mean(0), ys.min(0), ys.max(0)
+
+
+def plot(lanes: list[Lane], out_dir: str) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    paths = []
+    by_task = collections.defaultdict(lambda: collections.defaultdict(list))
+    for lane in lanes:
+        by_task[lane.task][lane.algo].append(lane)
+    for task, algos in sorted(by_task.items()):
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for algo, group in sorted(algos.items()):
+            for ax, x, scale in ((axes[0], "frames", 1.0), (axes[1], "elapsed_s", 60.0)):
+                xs, mean, lo, hi = _curve(group, x)
+                line, = ax.plot(xs / scale, mean, label=f"{algo} ({len(group)} lanes)")
+                ax.fill_between(xs / scale, lo, hi, color=line.get_color(), alpha=0.2)
+        expert = expert_return(task)
+        for ax, xlabel in zip(axes, ("frames", "wall-clock (min)")):
+            if expert:
+                ax.axhline(expert, color="k", ls="--", lw=1, label="expert")
+                ax.axhline(_THRESHOLD * expert, color="k", ls=":", lw=1, label="75% of expert")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("eval return (mean, min-max over lanes)")
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8)
+        fig.suptitle(task)
+        fig.tight_layout()
+        path = os.path.join(out_dir, f"{task}.png")
+        fig.savefig(path + ".tmp.png", dpi=100)
+        os.replace(path + ".tmp.png", path)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def build(root: str) -> str:
+    """Rebuild `root/README.md` and `root/plots/*.png` from the runs under `root`."""
+    from laifo_jax.atomic import write_text_atomic
+
+    runs = find_runs(root)
+    if not runs:
+        raise FileNotFoundError(f"no runs under {root!r}: expected directories with metrics.csv and "
+                                "config.json, as train.py writes them.")
+    lanes = [lane for run in runs for lane in read_run(run)]
+    plots = plot(lanes, os.path.join(root, "plots"))
+    body = "\n".join([
+        "# Results", "",
+        "Generated by `python -m laifo_jax.report " + root + "` from the runs below; do not edit by hand.",
+        "Final return: the last evaluation (10 episodes, mean action) of each lane, mean +- std over lanes.",
+        "Normalised: final mean / the expert's return (our shipped expert's measured return where one "
+        "exists, else the paper's). 75% columns: first evaluation at >= 75% of that return, averaged over "
+        "the lanes that got there; wall-clock counts from the start of training, evaluations included.", "",
+        table(lanes),
+        "## Learning curves", "",
+        *[f"![{os.path.basename(p)[:-4]}](plots/{os.path.basename(p)})" for p in plots], "",
+        "## Runs", "",
+        *[f"- `{os.path.relpath(r, root)}`" for r in runs], ""])
+    write_text_atomic(os.path.join(root, "README.md"), body)
+    return body
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("root", nargs="?", default="results")
+    args = p.parse_args(argv)
+    try:
+        print(build(args.root))
+    except FileNotFoundError as e:
+        raise SystemExit(f"report: {e}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,55 @@
+"""The results report, rebuilt from a tiny fake results folder written by the real RunLog."""
+
+import numpy as np
+import pytest
+
+from laifo_jax import report
+from laifo_jax.config import Config
+from laifo_jax.loop import RunLog
+
+
+def fake_run(root, name, task, algo, returns_per_lane, lane_info=None, frames=1000, **config):
+    cfg = Config.for_task(task, algo=algo, num_train_frames=frames, **config)
+    lane_info = lane_info or [{"seed": i} for i in range(len(returns_per_lane))]
+    log = RunLog(str(root / name), cfg, lane_info, "python train.py ...")
+    curves = np.asarray(returns_per_lane, float)  # [lanes, evals]
+    for i in range(curves.shape[1]):
+        log.write(frame=i * 500, elapsed=i * 60.0, fps=8.3, eval_returns=curves[:, i:i + 1], summary={},
+                  metric_names=[])
+    log.close()
+
+
+def test_report_groups_lanes_and_compares_with_the_paper(tmp_path):
+    fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700, 860], [0, 500, 880]])
+    fake_run(tmp_path, "b", "cartpole_swingup", "laifo", [[0, 100, 400]])  # a third seed, another run
+    fake_run(tmp_path, "c", "cartpole_swingup", "lail", [[0, 300, 500]], frames=3000)  # cut short
+    fake_run(tmp_path, "d", "cup_catch", "laifo", [[0, 900, 950], [0, 10, 20]],
+             lane_info=[{"seed": 0, "grad_penalty": 10.0}, {"seed": 0, "grad_penalty": 0.0}], observation="states",
+             augment=False, frame_stack=1)
+    body = report.build(str(tmp_path))
+    rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in body.splitlines() if line.startswith("| c")}
+    laifo = rows[("cartpole_swingup", "laifo")]
+    final = np.array([860, 880, 400])
+    assert f"| 3 | 1,000 | {final.mean():.0f} +- {final.std():.0f} | 873 +- 3.6 | table_V-IfO |" in laifo
+    assert f"{final.mean() / 881:.2f}" in laifo  # no shipped cartpole expert: the paper's 881
+    # 75% of 881 = 660.75: lane 1 at frame 500 (1 min), lane 2 at frame 1000 (2 min), lane 3 never
+    assert "| 750 (2/3 lanes) | 1.5 |" in laifo
+    assert "1,000 of 3,000 (cut short)" in rows[("cartpole_swingup", "lail")]
+    assert "not reached" in rows[("cartpole_swingup", "lail")]
+    assert "971 +- 3.9" in rows[("cup_catch", "dacfo")] and "859 +- 143" in rows[("cup_catch", "dacfo_no_gp")]
+    assert (tmp_path / "plots" / "cartpole_swingup.png").stat().st_size > 1000
+    assert (tmp_path / "plots" / "cup_catch.png").exists()
+    assert (tmp_path / "README.md").read_text() == body
+
+
+def test_report_survives_a_row_cut_off_by_a_killed_run(tmp_path):
+    fake_run(tmp_path, "a", "walker_walk", "laifo", [[0, 100]])
+    with open(tmp_path / "a" / "metrics.csv", "a") as f:
+        f.write("1000,0,0,12")  # half a row
+    lanes = report.read_run(str(tmp_path / "a"))
+    assert len(lanes) == 1 and list(lanes[0].frames) == [0, 500]
+
+
+def test_report_without_runs_says_what_it_expected(tmp_path):
+    with pytest.raises(SystemExit, match="no runs under .*metrics.csv and config.json"):
+        report.main([str(tmp_path)])
