@@ -7,6 +7,10 @@
 The same loop trains on the envs' flat states (identity encoder, no augmentation):
 `--algo dacfo` (expert states only), `--algo dac` (expert states + actions) and
 `--algo expert` (DDPG on the task reward, no expert data: the state-based expert).
+`--algo drqv2` is DrQ-v2 (the task reward from pixels, no expert data), and
+`--task-reward` adds the task reward to LAIfO's imitation reward (RL + V-IfO).
+`--algo bc` clones the expert's actions offline (`--bc-steps`, 1e4), evaluated the same way;
+its metrics.csv counts gradient steps in the frame column.
 
 Every lane (a seed, or a seed x swept value) trains in one process and one compiled
 program. On a GPU the defaults are the paper's protocol (REFERENCE.md). On a CPU-only
@@ -34,7 +38,7 @@ SMALL_SCALE = dict(  # CPU pipeline run, not a result: ~100 updates, each ~1.5 s
     # (XLA's CPU backend runs the update ~4x slower inside the loop's lax.cond than alone)
     num_train_frames=1200, seed_frames=1000, num_expl_steps=500, eval_every_frames=600,
     num_eval_episodes=2, episode_steps=250, num_worlds=4, batch_size=16, replay_capacity=20_000,
-    num_expert_episodes=10)
+    num_expert_episodes=10, bc_steps=200)
 
 # Fields set by their own flags (or not at all) rather than by --FIELD.
 _OWN_FLAGS = {"task_name": "--env", "algo": "--algo", "num_train_frames": "--frames",
@@ -42,7 +46,8 @@ _OWN_FLAGS = {"task_name": "--env", "algo": "--algo", "num_train_frames": "--fra
 
 # --algo NAME -> (Config.algo, Config.observation)
 ALGOS = {"laifo": ("laifo", "pixels"), "lail": ("lail", "pixels"),
-         "dacfo": ("laifo", "states"), "dac": ("lail", "states"), "expert": ("rl", "states")}
+         "dacfo": ("laifo", "states"), "dac": ("lail", "states"), "expert": ("rl", "states"),
+         "drqv2": ("rl", "pixels"), "bc": ("bc", "pixels")}
 
 
 def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
@@ -93,7 +98,7 @@ def parse_sweep(items, sweepable) -> dict:
 def main(argv=None):
     import envs
     import jax
-    from laifo_jax import loop
+    from laifo_jax import bc, loop
     from laifo_jax.agent import SWEEPABLE
     from laifo_jax.config import Config
     from laifo_jax.expert_data import ExpertDataError, ExpertDataNotFound
@@ -159,20 +164,25 @@ def main(argv=None):
         f"logging to {log.path}")
     best = [-float("inf")] * len(lane_info)
 
-    def save_policies(ts, frame, returns):
+    trainer = loop.Trainer(config, len(lane_info))
+
+    def save_policies(agents, frame, returns):
         # Latest and best-so-far policy of every lane, after every evaluation.
-        obs_shape = config.obs_shape if observation == "pixels" else (int(ts.env.obs.shape[-1]),)
         for lane, info in enumerate(lane_info):
             ret = float(returns[lane].mean())
             names = ["latest"] + (["best"] if ret > best[lane] else [])
             best[lane] = max(best[lane], ret)
             for name in names:
-                save_policy(os.path.join(out_dir, "policies", f"lane{lane}_{name}.npz"), ts.agent, obs_shape,
-                            lane=lane, lane_info=info, eval_return=ret, frames=frame)
+                save_policy(os.path.join(out_dir, "policies", f"lane{lane}_{name}.npz"), agents,
+                            trainer.obs_shape, lane=lane, lane_info=info, eval_return=ret, frames=frame)
 
     try:
-        ts, history = loop.train(config, expert, jax.random.key(0), lane_info, log=log, progress=say,
-                                 on_eval=save_policies)
+        if algo == "bc":
+            _, history = bc.train(config, trainer, expert, jax.random.key(0), lane_info, log=log, progress=say,
+                                  on_eval=save_policies)
+        else:
+            _, history = loop.train(config, expert, jax.random.key(0), lane_info, log=log, progress=say,
+                                    on_eval=save_policies, trainer=trainer)
     finally:
         log.close()
     final = history[-1]["eval_return"]

@@ -94,7 +94,7 @@ def init(config: Config, key: jax.Array, obs_shape, action_dim: int) -> AgentSta
 
     obs_shape: (H, W, 3*frame_stack) NHWC (None: config.obs_shape), or (S,) with
     observation="states"; action_dim: A. The critic target starts as a copy of the critic.
-    With algo="rl" the discriminator is a 1-input placeholder that no step touches.
+    With algo="rl" or "bc" the discriminator is a 1-input placeholder that no step touches.
     """
     states = config.observation == "states"
     obs_shape = tuple(config.obs_shape if obs_shape is None and not states else obs_shape)
@@ -111,7 +111,7 @@ def init(config: Config, key: jax.Array, obs_shape, action_dim: int) -> AgentSta
     feature_dim = obs_shape[0] if states else config.feature_dim
     z = jnp.zeros((1, feature_dim), jnp.float32)
     a = jnp.zeros((1, action_dim), jnp.float32)
-    d_in = 1 if config.algo == "rl" else discriminator_input_dim(feature_dim, config, action_dim)
+    d_in = 1 if config.algo in ("rl", "bc") else discriminator_input_dim(feature_dim, config, action_dim)
     params = {
         "encoder": nets.encoder.init(k_enc, jnp.zeros((1, *obs_shape), jnp.float32 if states else jnp.uint8)),
         "actor": nets.actor.init(k_actor, z),
@@ -277,6 +277,8 @@ def update(state: AgentState, agent_batch: Transition, expert_batch: Optional[Ex
     """
     cfg, nets = state.config, state.networks
     lail, rl = cfg.algo == "lail", cfg.algo == "rl"
+    if cfg.algo == "bc":
+        raise ValueError("update: algo='bc' is trained offline by laifo_jax.bc.bc_step, not by update.")
     if not rl:
         if lail and expert_batch.action is None:
             raise ValueError("update: algo='lail' needs expert actions, but the expert batch has none; "

@@ -15,8 +15,10 @@ from dataclasses import dataclass
 from laifo_jax.paper import EXPERT_RETURNS  # noqa: F401  (re-exported: Config users need it)
 
 # What the discriminator sees: (z, z') for "laifo", (z, a) for "lail"; "rl" has no
-# discriminator and learns from the task reward alone (the state-based expert, DrQ-v2).
-ALGOS = ("laifo", "lail", "rl")
+# discriminator and learns from the task reward alone (the state-based expert, DrQ-v2);
+# "bc" clones expert actions offline (laifo_jax/bc.py).
+ALGOS = ("laifo", "lail", "rl", "bc")
+NEEDS_EXPERT_ACTIONS = ("lail", "bc")
 OBSERVATIONS = ("pixels", "states")
 
 # Per-task settings of the reference's task/*.yaml files: which std-schedule group a task
@@ -68,7 +70,7 @@ class Config:
     """All hyperparameters. Units: "frames" = env steps (action repeat 1)."""
 
     task_name: str = "cartpole_swingup"
-    algo: str = "laifo"  # "laifo": D on (z, z') ; "lail": D on (z, a), needs expert actions; "rl"
+    algo: str = "laifo"  # "laifo": D on (z, z') ; "lail": D on (z, a), needs expert actions; "rl"; "bc"
     observation: str = "pixels"  # "pixels": frame stacks + conv encoder; "states": z = state (DAC/DACfO)
     task_reward: bool = False  # RL+V-IfO: add the n-step task reward to the imitation reward ("rl": always)
 
@@ -99,6 +101,7 @@ class Config:
     eval_every_frames: int = 10_000
     num_eval_episodes: int = 10
     num_worlds: int = 1  # envs per seed; each env step gives num_worlds frames
+    bc_steps: int = 10_000  # algo="bc": offline gradient steps (paper: 1e4)
     episode_steps: int = 1000  # dm_control's time limit (1000 control steps)
 
     # data
@@ -133,7 +136,7 @@ class Config:
             "feature_dim": 50, "hidden_dim": 1024, "n_step": 3, "batch_size": 256,
             "stddev_duration": 100_000, "update_every": 2, "num_train_frames": 1_000_000,
             "eval_every_frames": 10_000, "num_eval_episodes": 10, "num_worlds": 1,
-            "episode_steps": 1000, "replay_capacity": 1_000_000,
+            "episode_steps": 1000, "replay_capacity": 1_000_000, "bc_steps": 10_000,
             "num_expert_episodes": 100, "frame_stack": 3, "frame_size": 84,
         }
         for name, default in positive_ints.items():

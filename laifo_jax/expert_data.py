@@ -163,7 +163,7 @@ def validate(arrays: dict, source: str = "expert data", task: Optional[str] = No
             raise ExpertDataError(f"{source}: 'expert_return' {expert_return} is not the mean of "
                                   f"'episode_returns'; the file is inconsistent: {_REGENERATE}.")
     if require_actions and actions is None:
-        raise ExpertDataError(f"{source}: has no 'actions', which LAIL (algo='lail') needs; "
+        raise ExpertDataError(f"{source}: has no 'actions', which LAIL, DAC and BC need; "
                               f"use algo='laifo' or collect expert data with actions.")
     return ExpertData(frames=frames, task=stored_task, camera=camera, actions=actions,
                       rewards=rewards, states=states, policy=policy, code_version=code_version)

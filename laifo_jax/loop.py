@@ -42,7 +42,7 @@ from laifo_jax import agent as agent_lib
 from laifo_jax import replay as replay_lib
 from laifo_jax.agent import SWEEPABLE, AgentState
 from laifo_jax.atomic import write_text_atomic
-from laifo_jax.config import Config
+from laifo_jax.config import NEEDS_EXPERT_ACTIONS, Config
 from laifo_jax.provenance import code_version, device_description
 from laifo_jax.replay import ExpertBuffer, ReplayBuffer
 
@@ -311,15 +311,17 @@ class RunLog:
 
 def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[dict],
           log: Optional[RunLog] = None, progress: Callable[[str], None] = None,
-          on_eval: Optional[Callable[[TrainState, int, np.ndarray], None]] = None):
+          on_eval: Optional[Callable[[AgentState, int, np.ndarray], None]] = None,
+          trainer: Optional[Trainer] = None):
     """Train all lanes for `config.num_train_frames` frames each; evaluate every
-    `eval_every_frames` (and at frame 0). `on_eval(ts, frame, returns [K, E])` runs after
+    `eval_every_frames` (and at frame 0). `on_eval(agents, frame, returns [K, E])` runs after
     each evaluation (train.py saves the policies there, so a run cut short keeps them).
+    `trainer`: a `Trainer(config, len(lane_info))` to reuse (default: a new one).
     Returns (final TrainState, list of eval dicts).
     """
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     cfg, k = config, len(lane_info)
-    trainer = Trainer(cfg, k)
+    trainer = trainer or Trainer(cfg, k)
     lane_keys = jnp.stack([jax.random.fold_in(key, info["seed"]) for info in lane_info])
     hparams = {name: jnp.asarray([info[name] for info in lane_info], jnp.float32)
                for name in SWEEPABLE if name in lane_info[0]}
@@ -344,7 +346,7 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
             log.write(frame, elapsed, fps, returns, summary, names)
         history.append({"frame": frame, "eval_return": returns.mean(axis=1), **summary})
         if on_eval is not None:
-            on_eval(ts, frame, returns)
+            on_eval(ts.agent, frame, returns)
         progress(f"frame {frame:>9,}/{cfg.num_train_frames:,}  {fps:7.1f} frames/s per lane  "
                  f"eval return per lane: " + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))
         if steps >= total_steps:
@@ -380,7 +382,7 @@ def load_expert_buffer(config: Config, path: str, progress: Callable[[str], None
 
     pixels = config.observation == "pixels"
     data = load_expert_data(path, task=config.task_name, frame_size=config.frame_size if pixels else None,
-                            require_actions=config.algo == "lail")
+                            require_actions=config.algo in NEEDS_EXPERT_ACTIONS)
     if not pixels and data.states is None:
         raise ExpertDataError(f"{path}: has no 'states', which state-based imitation (DAC / DACfO) "
                               "needs; collect the expert data with states.")
@@ -391,6 +393,6 @@ def load_expert_buffer(config: Config, path: str, progress: Callable[[str], None
         progress(f"WARNING: {path} holds random-policy episodes, not an expert's: fine to test the "
                  "pipeline, meaningless as imitation results.")
     e = min(config.num_expert_episodes, data.num_episodes)
-    actions = None if data.actions is None or config.algo != "lail" else data.actions[:e]
+    actions = None if data.actions is None or config.algo not in NEEDS_EXPERT_ACTIONS else data.actions[:e]
     observations = data.frames[:e] if pixels else data.states[:e]
     return replay_lib.expert_from_config(config, observations, actions)
