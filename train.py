@@ -10,7 +10,8 @@ The same loop trains on the envs' flat states (identity encoder, no augmentation
 `--algo drqv2` is DrQ-v2 (the task reward from pixels, no expert data), and
 `--task-reward` adds the task reward to LAIfO's imitation reward (RL + V-IfO).
 `--algo bc` clones the expert's actions offline (`--bc-steps`, 1e4), evaluated the same way;
-its metrics.csv counts gradient steps in the frame column.
+its metrics.csv counts gradient steps in the frame column. `--algo patchail` is PatchAIL-W
+(imitation on pixel pairs with a patch discriminator), the paper's V-IfO baseline.
 
 Every lane (a seed, or a seed x swept value) trains in one process and one compiled
 program. On a GPU the defaults are the paper's protocol (REFERENCE.md). On a CPU-only
@@ -47,7 +48,8 @@ _OWN_FLAGS = {"task_name": "--env", "algo": "--algo", "num_train_frames": "--fra
 # --algo NAME -> (Config.algo, Config.observation)
 ALGOS = {"laifo": ("laifo", "pixels"), "lail": ("lail", "pixels"),
          "dacfo": ("laifo", "states"), "dac": ("lail", "states"), "expert": ("rl", "states"),
-         "drqv2": ("rl", "pixels"), "bc": ("bc", "pixels")}
+         "drqv2": ("rl", "pixels"), "bc": ("bc", "pixels"),
+         "patchail": ("patchail", "pixels")}
 
 
 def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:

@@ -23,6 +23,8 @@ carried as a static field of `AgentState`, so `jax.jit(update)` and
 On states (`Config.observation="states"`) the encoder is the identity and there is no
 augmentation: DAC (algo "lail") and DACfO (algo "laifo"). algo "rl" skips steps 1-3 and
 learns from the n-step task reward alone (the state-based expert; DrQ-v2 on pixels).
+algo "patchail" is the PatchAIL-W baseline (laifo_jax/patchail.py), algo "bc" behaviour
+cloning (laifo_jax/bc.py).
 Learning rates, the gradient penalty and tau are read from `state.hparams` (arrays), so
 vmapped lanes may hold different values of them (a sweep).
 
@@ -63,6 +65,7 @@ class AgentState:
     critic_opt: optax.OptState
     discriminator_opt: optax.OptState
     step: jax.Array  # int32: updates done so far
+    extra: dict  # algorithm-specific state (PatchAIL's similarity scale), {} for LAIfO / LAIL
     hparams: dict  # the sweepable values of `SWEEPABLE` as float32 scalars (one per vmap lane)
     config: Config = struct.field(pytree_node=False)
     action_dim: int = struct.field(pytree_node=False)
@@ -111,19 +114,31 @@ def init(config: Config, key: jax.Array, obs_shape, action_dim: int) -> AgentSta
     feature_dim = obs_shape[0] if states else config.feature_dim
     z = jnp.zeros((1, feature_dim), jnp.float32)
     a = jnp.zeros((1, action_dim), jnp.float32)
-    d_in = 1 if config.algo in ("rl", "bc") else discriminator_input_dim(feature_dim, config, action_dim)
+    if config.algo == "patchail":  # pixel pairs: two stacks along channels
+        d_x = jnp.zeros((1, *obs_shape[:-1], 2 * obs_shape[-1]), jnp.float32)
+    else:
+        d_in = 1 if config.algo in ("rl", "bc") else discriminator_input_dim(feature_dim, config, action_dim)
+        d_x = jnp.zeros((1, d_in), jnp.float32)
     params = {
         "encoder": nets.encoder.init(k_enc, jnp.zeros((1, *obs_shape), jnp.float32 if states else jnp.uint8)),
         "actor": nets.actor.init(k_actor, z),
         "critic": nets.critic.init(k_critic, z, a),
-        "discriminator": nets.discriminator.init(k_disc, jnp.zeros((1, d_in), jnp.float32)),
+        "discriminator": nets.discriminator.init(k_disc, d_x),
     }
     return AgentState(
         **params,
         critic_target=jax.tree_util.tree_map(jnp.array, params["critic"]),
         **{f"{name}_opt": _ADAM.init(p) for name, p in params.items()},
-        step=jnp.zeros((), jnp.int32), hparams=default_hparams(config), config=config,
+        step=jnp.zeros((), jnp.int32), extra=_init_extra(config), hparams=default_hparams(config), config=config,
         action_dim=action_dim)
+
+
+def _init_extra(config: Config) -> dict:
+    if config.algo == "patchail":
+        from laifo_jax import patchail
+
+        return patchail.init_extra()
+    return {}
 
 
 def random_action(key: jax.Array, shape) -> jax.Array:
@@ -279,6 +294,10 @@ def update(state: AgentState, agent_batch: Transition, expert_batch: Optional[Ex
     lail, rl = cfg.algo == "lail", cfg.algo == "rl"
     if cfg.algo == "bc":
         raise ValueError("update: algo='bc' is trained offline by laifo_jax.bc.bc_step, not by update.")
+    if cfg.algo == "patchail":
+        from laifo_jax import patchail
+
+        return patchail.update(state, agent_batch, expert_batch, key, step)
     if not rl:
         if lail and expert_batch.action is None:
             raise ValueError("update: algo='lail' needs expert actions, but the expert batch has none; "

@@ -16,8 +16,9 @@ from laifo_jax.paper import EXPERT_RETURNS  # noqa: F401  (re-exported: Config u
 
 # What the discriminator sees: (z, z') for "laifo", (z, a) for "lail"; "rl" has no
 # discriminator and learns from the task reward alone (the state-based expert, DrQ-v2);
-# "bc" clones expert actions offline (laifo_jax/bc.py).
-ALGOS = ("laifo", "lail", "rl", "bc")
+# "bc" clones expert actions offline (laifo_jax/bc.py); "patchail" is PatchAIL-W, a patch
+# discriminator on pixel pairs (laifo_jax/patchail.py).
+ALGOS = ("laifo", "lail", "rl", "bc", "patchail")
 NEEDS_EXPERT_ACTIONS = ("lail", "bc")
 OBSERVATIONS = ("pixels", "states")
 
@@ -70,7 +71,7 @@ class Config:
     """All hyperparameters. Units: "frames" = env steps (action repeat 1)."""
 
     task_name: str = "cartpole_swingup"
-    algo: str = "laifo"  # "laifo": D on (z, z') ; "lail": D on (z, a), needs expert actions; "rl"; "bc"
+    algo: str = "laifo"  # "laifo": D on (z, z') ; "lail": D on (z, a), needs expert actions; "rl"; "bc"; "patchail"
     observation: str = "pixels"  # "pixels": frame stacks + conv encoder; "states": z = state (DAC/DACfO)
     task_reward: bool = False  # RL+V-IfO: add the n-step task reward to the imitation reward ("rl": always)
 
@@ -165,6 +166,9 @@ class Config:
         if w % ue and ue % w:
             fail("num_worlds", f"a multiple or a divisor of update_every={ue} (so that updates "
                  "stay one per update_every frames)", f"pass num_worlds={ue * max(w // ue, 1)}")
+        if self.observation == "states" and self.algo in ("bc", "patchail"):
+            fail("algo", "'laifo', 'lail' or 'rl' with observation='states' (BC and PatchAIL are "
+                 "pixel baselines)", "pass observation='pixels'")
         if self.observation == "states" and (self.augment or self.frame_stack != 1):
             fail("observation", "'pixels' when augment=True or frame_stack > 1 (shifts and stacks are "
                  "for frames)", "pass augment=False and frame_stack=1 with observation='states'")

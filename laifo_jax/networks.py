@@ -11,6 +11,7 @@
 - `Actor`: MLP 1024-1024 -> tanh mean.
 - `Critic`: two independent Q MLPs 1024-1024-1 on [z, a].
 - `Discriminator`: MLP 1024-1024-1 logit on [z, z'] (LAIfO) or [z, a] (LAIL).
+- `PatchDiscriminator`: PatchAIL's conv net on pixel pairs (laifo_jax/patchail.py).
 
 Init is the reference's `utils.weight_init`: orthogonal with gain sqrt(2)
 (calculate_gain('relu')) for convolutions, orthogonal with gain 1 for linear layers,
@@ -133,15 +134,30 @@ class Discriminator(nn.Module):
         return MLP(self.hidden_dim, 1, name="net")(x)[..., 0]
 
 
+class PatchDiscriminator(nn.Module):
+    """[B, H, W, 2 * 3 * stack] pixel pairs (0..255) -> [B, P, P] patch logits (expert = 1)."""
+
+    @nn.compact
+    def __call__(self, x):
+        x = x.astype(jnp.float32) / 255.0 - 0.5
+        for i, (channels, stride) in enumerate(((32, 2), (64, 1), (128, 1), (1, 1))):
+            if i:
+                x = nn.leaky_relu(x, 0.2)
+            x = nn.Conv(channels, (4, 4), strides=(stride, stride), padding=((1, 1), (1, 1)),
+                        kernel_init=conv_init, bias_init=zeros, name=f"conv{i}")(x)
+        return x[..., 0]
+
+
 class Networks:
     """The four modules of one agent, built from a Config and the action size."""
 
-    def __init__(self, feature_dim: int, hidden_dim: int, action_dim: int, observation: str = "pixels"):
+    def __init__(self, feature_dim: int, hidden_dim: int, action_dim: int, observation: str = "pixels",
+                 algo: str = "laifo"):
         self.encoder = Encoder(feature_dim) if observation == "pixels" else StateEncoder()
         self.actor = Actor(action_dim, hidden_dim)
         self.critic = Critic(hidden_dim)
-        self.discriminator = Discriminator(hidden_dim)
+        self.discriminator = PatchDiscriminator() if algo == "patchail" else Discriminator(hidden_dim)
 
     @classmethod
     def from_config(cls, config, action_dim: int) -> "Networks":
-        return cls(config.feature_dim, config.hidden_dim, action_dim, config.observation)
+        return cls(config.feature_dim, config.hidden_dim, action_dim, config.observation, config.algo)

@@ -49,7 +49,7 @@ def algo_name(config: dict, lane: dict) -> str:
     """train.py's --algo name of a lane, from its run's config and its swept values."""
     base = {("laifo", "pixels"): "laifo", ("lail", "pixels"): "lail", ("laifo", "states"): "dacfo",
             ("lail", "states"): "dac", ("rl", "states"): "expert", ("rl", "pixels"): "drqv2",
-            ("bc", "pixels"): "bc"}
+            ("bc", "pixels"): "bc", ("patchail", "pixels"): "patchail"}
     name = base.get((config["algo"], config.get("observation", "pixels")), config["algo"])
     if name in ("laifo", "lail", "dac", "dacfo"):
         if config.get("task_reward"):

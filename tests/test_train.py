@@ -45,7 +45,7 @@ def read_rows(out_dir):
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("algo", ["laifo", "lail"])
+@pytest.mark.parametrize("algo", ["laifo", "lail", "patchail"])
 def test_tiny_run_with_two_vmapped_seeds_writes_a_log(tmp_path, expert_file, algo):
     out = tmp_path / "run"
     train.main(["--env", TASK, "--algo", algo, "--num-seeds", "2", "--expert", str(expert_file),
@@ -57,7 +57,8 @@ def test_tiny_run_with_two_vmapped_seeds_writes_a_log(tmp_path, expert_file, alg
     for r in rows[4:]:  # updates from frame 60 on
         for name in ("critic_loss", "actor_loss", "discriminator_loss", "imitation_reward", "eval_return"):
             assert np.isfinite(float(r[name])), (name, r)
-        assert 0 <= float(r["imitation_reward"]) <= 1
+        if algo != "patchail":  # PatchAIL's AIRL reward is a logit, unbounded
+            assert 0 <= float(r["imitation_reward"]) <= 1
     assert int(rows[-1]["train_episodes"]) > 0
     saved = json.loads((out / "config.json").read_text())
     assert saved["config"]["algo"] == algo and saved["config"]["frame_size"] == 32
