@@ -65,6 +65,11 @@ def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
                    "shipped expert if missing)")
     p.add_argument("--out-dir", default=None, help="default runs/TASK_ALGO_TIME")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out-dir")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR",
+                   help="go on with the run in RUN_DIR from its newest checkpoint, with its own settings")
+    p.add_argument("--checkpoint-every", type=int, default=0, metavar="FRAMES",
+                   help="checkpoint the whole training state every FRAMES frames (0: only when stopped "
+                        "by SIGINT/SIGTERM); it includes the replay buffers (~21 GB per 1M-slot lane)")
     p.add_argument("--scale", choices=["paper", "small"], default=None,
                    help="paper: the paper's protocol (default on a GPU); small: minutes on a CPU "
                         "(default without a GPU)")
@@ -107,29 +112,16 @@ def main(argv=None):
     from laifo_jax.experts import ensure_expert_data
     from laifo_jax.policy import save_policy
 
-    args = build_parser(Config, ALGOS, sorted(envs.TASKS)).parse_args(argv)
-    if args.env not in envs.TASKS:
-        raise SystemExit(f"train.py: unknown --env {args.env!r}. Valid tasks: {', '.join(sorted(envs.TASKS))}.")
-    if args.algo not in ALGOS:
-        raise SystemExit(f"train.py: unknown --algo {args.algo!r}. Valid algorithms: {', '.join(ALGOS)}.")
-    if args.num_seeds < 1:
-        raise SystemExit(f"train.py: --num-seeds must be >= 1, got {args.num_seeds}.")
-    sweep = parse_sweep(args.sweep, SWEEPABLE)
-    on_cpu = jax.default_backend() == "cpu"
-    scale = args.scale or ("small" if on_cpu else "paper")
-
-    overrides = dict(SMALL_SCALE) if scale == "small" else {}
-    for f in dataclasses.fields(Config):
-        if f.name not in _OWN_FLAGS and getattr(args, f.name) is not None:
-            overrides[f.name] = getattr(args, f.name)
-    if args.frames is not None:
-        overrides["num_train_frames"] = args.frames
-    algo, observation = ALGOS[args.algo]
-    make = Config.for_task if observation == "pixels" else Config.for_states
-    try:
-        config = make(args.env, algo=algo, **overrides)
-    except ValueError as e:
-        raise SystemExit(f"train.py: {e}")
+    parser = build_parser(Config, ALGOS, sorted(envs.TASKS))
+    args = parser.parse_args(argv)
+    if args.resume is not None:
+        config, lane_info, saved_expert = _resumed_run(args, parser)
+        algo, observation = config.algo, config.observation
+        args.env, args.expert, args.out_dir = config.task_name, saved_expert, args.resume
+        args.algo = next(name for name, pair in ALGOS.items() if pair == (algo, observation))
+        scale = "resumed"
+    else:
+        config, lane_info, algo, observation, scale = _new_run(args, envs, jax, Config, SWEEPABLE, loop)
 
     say = lambda msg: print(msg, file=sys.stderr, flush=True)
     if scale == "small":
@@ -152,19 +144,17 @@ def main(argv=None):
     except (ExpertDataError, ValueError) as e:
         raise SystemExit(f"train.py: {e}")
 
-    lane_info = loop.lanes(args.num_seeds, sweep)
-    for info in lane_info:
-        info["seed"] += args.seed
     out_dir = args.out_dir or os.path.join("runs", f"{args.env}_{args.algo}_{time.strftime('%Y%m%d-%H%M%S')}")
     argv_used = sys.argv[1:] if argv is None else list(argv)
     command = " ".join(shlex.quote(a) for a in ["python", "train.py", *argv_used])
     try:
-        log = loop.RunLog(out_dir, config, lane_info, command, overwrite=args.overwrite)
+        log = loop.RunLog(out_dir, config, lane_info, command, overwrite=args.overwrite, expert_path=args.expert
+                          or (None if algo == "rl" else expert_path), resume=args.resume is not None)
     except FileExistsError as e:
         raise SystemExit(f"train.py: {e}")
     say(f"{args.algo} on {args.env}: {len(lane_info)} lane(s) {lane_info} on {jax.devices()[0].device_kind}; "
         f"logging to {log.path}")
-    best = [-float("inf")] * len(lane_info)
+    best = [_saved_best(out_dir, lane) for lane in range(len(lane_info))]
 
     trainer = loop.Trainer(config, len(lane_info))
 
@@ -180,17 +170,84 @@ def main(argv=None):
 
     try:
         if algo == "bc":
+            if args.resume or args.checkpoint_every:
+                raise SystemExit("train.py: BC runs (1e4 offline steps) are not checkpointed; run them again.")
             _, history = bc.train(config, trainer, expert, jax.random.key(0), lane_info, log=log, progress=say,
                                   on_eval=save_policies)
+            stopped = False
         else:
-            _, history = loop.train(config, expert, jax.random.key(0), lane_info, log=log, progress=say,
-                                    on_eval=save_policies, trainer=trainer)
+            _, history, stopped = loop.train(
+                config, expert, jax.random.key(0), lane_info, log=log, progress=say, on_eval=save_policies,
+                trainer=trainer, run_dir=out_dir, checkpoint_every=args.checkpoint_every,
+                resume=args.resume is not None)
+    except FileNotFoundError as e:
+        raise SystemExit(f"train.py: {e}")
     finally:
         log.close()
+    if stopped:
+        raise SystemExit(130)
     final = history[-1]["eval_return"]
     say(f"done: final eval return per lane {[round(float(r), 1) for r in final]}; metrics in {log.path}, "
         f"policies (laneK_latest.npz, laneK_best.npz) in "
         f"{os.path.join(out_dir, 'policies')}")
+
+
+def _new_run(args, envs, jax, Config, sweepable, loop):
+    """(config, lane_info, algo, observation, scale) of a fresh run from the flags."""
+    if args.env not in envs.TASKS:
+        raise SystemExit(f"train.py: unknown --env {args.env!r}. Valid tasks: {', '.join(sorted(envs.TASKS))}.")
+    if args.algo not in ALGOS:
+        raise SystemExit(f"train.py: unknown --algo {args.algo!r}. Valid algorithms: {', '.join(ALGOS)}.")
+    if args.num_seeds < 1:
+        raise SystemExit(f"train.py: --num-seeds must be >= 1, got {args.num_seeds}.")
+    sweep = parse_sweep(args.sweep, sweepable)
+    on_cpu = jax.default_backend() == "cpu"
+    scale = args.scale or ("small" if on_cpu else "paper")
+    overrides = dict(SMALL_SCALE) if scale == "small" else {}
+    for f in dataclasses.fields(Config):
+        if f.name not in _OWN_FLAGS and getattr(args, f.name) is not None:
+            overrides[f.name] = getattr(args, f.name)
+    if args.frames is not None:
+        overrides["num_train_frames"] = args.frames
+    algo, observation = ALGOS[args.algo]
+    make = Config.for_task if observation == "pixels" else Config.for_states
+    try:
+        config = make(args.env, algo=algo, **overrides)
+    except ValueError as e:
+        raise SystemExit(f"train.py: {e}")
+    lane_info = loop.lanes(args.num_seeds, sweep)
+    for info in lane_info:
+        info["seed"] += args.seed
+    return config, lane_info, algo, observation, scale
+
+
+def _resumed_run(args, parser):
+    """(config, lane_info, expert path) of the run in --resume RUN_DIR, as it was started."""
+    import json
+
+    from laifo_jax.config import Config
+
+    changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every")
+                     and getattr(args, a.dest) != a.default)
+    if changed:
+        raise SystemExit(f"train.py: --resume takes the run's own settings; drop {', '.join('--' + c.replace('_', '-') for c in changed)}.")
+    path = os.path.join(args.resume, "config.json")
+    try:
+        with open(path) as f:
+            saved = json.load(f)
+    except FileNotFoundError:
+        raise SystemExit(f"train.py: --resume {args.resume!r}: no {path}; is it a train.py run directory?")
+    return Config(**saved["config"]), saved["lanes"], saved.get("expert")
+
+
+def _saved_best(out_dir: str, lane: int) -> float:
+    """Eval return of the lane's best policy saved so far (-inf if none): resumed runs keep it."""
+    from laifo_jax.policy import PolicyError, load_policy
+
+    try:
+        return float(load_policy(os.path.join(out_dir, "policies", f"lane{lane}_best.npz")).meta["eval_return"])
+    except PolicyError:
+        return -float("inf")
 
 
 if __name__ == "__main__":

@@ -23,11 +23,14 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime
+import io
 import itertools
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from typing import Callable, NamedTuple, Optional
 
@@ -269,25 +272,51 @@ class RunLog:
     """`metrics.csv` (one row per lane per evaluation), `config.json` and `command.txt`.
 
     Rows are appended and flushed as they come, so a killed run keeps every row written.
+    `resume=True` reopens the run in `out_dir` (its config.json is kept); `keep_until(frame)`
+    then drops the rows after the checkpoint it goes on from, which the resumed run writes
+    again.
     """
 
     def __init__(self, out_dir: str, config: Config, lane_info: list[dict], command: str,
-                 overwrite: bool = False):
+                 overwrite: bool = False, expert_path: Optional[str] = None, resume: bool = False):
         self.out_dir = out_dir
         self.path = os.path.join(out_dir, "metrics.csv")
+        self.lane_info = lane_info
+        self.command = command
+        self._writer = None
+        if resume:
+            self._file = open(self.path, "a", newline="")
+            return
         os.makedirs(out_dir, exist_ok=True)
         if os.path.exists(self.path) and not overwrite:
             raise FileExistsError(
-                f"{out_dir!r} already holds a run ({self.path} exists); choose another --out-dir "
-                "or pass --overwrite to replace it.")
-        self.lane_info = lane_info
+                f"{out_dir!r} already holds a run ({self.path} exists); choose another --out-dir, "
+                "pass --resume to go on with it or --overwrite to replace it.")
         write_text_atomic(os.path.join(out_dir, "config.json"), json.dumps(
             {"config": dataclasses.asdict(config), "lanes": lane_info, "command": command,
-             "device": device_description(), "code_version": code_version(),
+             "expert": expert_path, "device": device_description(), "code_version": code_version(),
              "started": datetime.datetime.now().isoformat(timespec="seconds")}, indent=2) + "\n")
         write_text_atomic(os.path.join(out_dir, "command.txt"), command + "\n")
         self._file = open(self.path, "w", newline="")
-        self._writer = None
+
+    def keep_until(self, frame: int):
+        """Drop the rows after `frame` (atomically) and append from there."""
+        self._file.close()
+        with open(self.path, newline="") as f:
+            reader = csv.DictReader(f)
+            fields, rows = reader.fieldnames, [r for r in reader if r.get("frame", "").isdigit()
+                                                and int(r["frame"]) <= frame]
+        with open(self.path, newline="") as f:
+            head = f.readline()
+        body = io.StringIO()
+        writer = csv.DictWriter(body, fieldnames=fields, restval="")
+        for r in rows:
+            writer.writerow(r)
+        write_text_atomic(self.path, head + body.getvalue())
+        with open(os.path.join(self.out_dir, "command.txt"), "a") as f:
+            f.write(f"# resumed from frame {frame}: {self.command}\n")
+        self._file = open(self.path, "a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=fields, restval="")
 
     def write(self, frame: int, elapsed: float, fps: float, eval_returns: np.ndarray, summary: dict,
               metric_names: list[str]):
@@ -309,16 +338,46 @@ class RunLog:
         self._file.close()
 
 
+class _StopRequests:
+    """SIGINT / SIGTERM while training: finish the chunk, checkpoint, stop (then default)."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.requested = True
+        signal.signal(signum, self._old[signum])  # a second signal acts at once
+
+    def __exit__(self, *exc):
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+
+
 def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[dict],
           log: Optional[RunLog] = None, progress: Callable[[str], None] = None,
           on_eval: Optional[Callable[[AgentState, int, np.ndarray], None]] = None,
-          trainer: Optional[Trainer] = None):
+          trainer: Optional[Trainer] = None, run_dir: Optional[str] = None,
+          checkpoint_every: int = 0, resume: bool = False):
     """Train all lanes for `config.num_train_frames` frames each; evaluate every
     `eval_every_frames` (and at frame 0). `on_eval(agents, frame, returns [K, E])` runs after
     each evaluation (train.py saves the policies there, so a run cut short keeps them).
     `trainer`: a `Trainer(config, len(lane_info))` to reuse (default: a new one).
-    Returns (final TrainState, list of eval dicts).
+
+    Checkpoints (laifo_jax/checkpoint.py) go to `run_dir` after the evaluation at every
+    multiple of `checkpoint_every` frames (0: never) and when SIGINT or SIGTERM asks the
+    run to stop, which it then does after that checkpoint. `resume`: go on from the newest
+    checkpoint in `run_dir`, exactly as the run would have gone on.
+    Returns (final TrainState, list of eval dicts, stopped: bool).
     """
+    from laifo_jax import checkpoint
+
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     cfg, k = config, len(lane_info)
     trainer = trainer or Trainer(cfg, k)
@@ -334,38 +393,75 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
     names = trainer.metric_names(ts, expert)
     history = []
     start, frames_timed, time_timed = time.perf_counter(), 0, 0.0
+    elapsed_before = 0.0  # wall-clock of the run before a resume
     summary = {}  # nothing trained before the first evaluation
-    steps = 0
-    while True:
-        frame = steps * w
-        eval_key, sub = jax.random.split(eval_key)
-        returns = np.asarray(trainer.evaluate(ts.agent, sub))
-        elapsed = time.perf_counter() - start
-        fps = frames_timed / time_timed if time_timed else float("nan")
+    steps, evaluate_now, last_checkpoint = 0, True, None
+    if resume:
+        like = {"train": ts, "eval_key": eval_key, "elapsed_s": jnp.zeros((), jnp.float32)}
+        restored = checkpoint.restore_latest(run_dir, like)
+        if restored is None:
+            raise FileNotFoundError(f"no checkpoint to resume from in {checkpoint.directory(run_dir)!r}; "
+                                    "start the run afresh (without --resume).")
+        last_checkpoint, state = restored
+        ts, eval_key, elapsed_before = state["train"], state["eval_key"], float(state["elapsed_s"])
+        steps, evaluate_now = last_checkpoint // w, False  # that frame's evaluation is logged
         if log is not None:
-            log.write(frame, elapsed, fps, returns, summary, names)
-        history.append({"frame": frame, "eval_return": returns.mean(axis=1), **summary})
-        if on_eval is not None:
-            on_eval(ts.agent, frame, returns)
-        progress(f"frame {frame:>9,}/{cfg.num_train_frames:,}  {fps:7.1f} frames/s per lane  "
-                 f"eval return per lane: " + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))
-        if steps >= total_steps:
-            break
-        n = min(chunk, total_steps - steps)
-        t0 = time.perf_counter()
-        ts, step_log = trainer.train_chunk(ts, expert, n)
-        step_log = jax.device_get(step_log)  # also waits for the chunk
-        dt = time.perf_counter() - t0
-        if steps > 0:  # the first chunk includes compilation
-            frames_timed, time_timed = frames_timed + n * w, time_timed + dt
-        summary = _summarise(step_log)
-        losses = np.asarray(step_log.metrics["critic_loss"])[np.asarray(step_log.updated)]  # [updates, K]
-        bad = [i for i in range(k) if not np.all(np.isfinite(losses[:, i]))]
-        if bad:
-            raise FloatingPointError(f"non-finite critic loss in lane(s) {bad} ({[lane_info[i] for i in bad]}) "
-                                     f"before frame {(steps + n) * w}; lower the learning rate or check the data.")
-        steps += n
-    return ts, history
+            log.keep_until(last_checkpoint)
+        progress(f"resumed from the checkpoint at frame {last_checkpoint:,}")
+
+    def save(frame, elapsed):
+        checkpoint.save(run_dir, frame, {"train": ts, "eval_key": eval_key,
+                                         "elapsed_s": jnp.asarray(elapsed, jnp.float32)})
+        return frame
+
+    stopped, first_chunk = False, True
+    with _StopRequests() as stop:
+        while True:
+            frame = steps * w
+            if evaluate_now:
+                eval_key, sub = jax.random.split(eval_key)
+                returns = np.asarray(trainer.evaluate(ts.agent, sub))
+                elapsed = elapsed_before + time.perf_counter() - start
+                fps = frames_timed / time_timed if time_timed else float("nan")
+                if log is not None:
+                    log.write(frame, elapsed, fps, returns, summary, names)
+                history.append({"frame": frame, "eval_return": returns.mean(axis=1), **summary})
+                if on_eval is not None:
+                    on_eval(ts.agent, frame, returns)
+                progress(f"frame {frame:>9,}/{cfg.num_train_frames:,}  {fps:7.1f} frames/s per lane  "
+                         f"eval return per lane: " + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))
+                periodic = (checkpoint_every > 0 and frame > 0
+                            and frame // checkpoint_every > (last_checkpoint or 0) // checkpoint_every)
+                if run_dir is not None and (periodic or (stop.requested and steps < total_steps)):
+                    last_checkpoint = save(frame, elapsed)
+                if stop.requested and steps < total_steps:
+                    where = (f"checkpoint at frame {frame:,}; go on with --resume {run_dir}" if run_dir
+                             else "no checkpoint (no run directory)")
+                    progress(f"stopped by a signal after the evaluation at frame {frame:,}: {where}")
+                    stopped = True
+                    break
+            evaluate_now = True
+            if steps >= total_steps:
+                break
+            n = min(chunk, total_steps - steps)
+            t0 = time.perf_counter()
+            ts, step_log = trainer.train_chunk(ts, expert, n)
+            step_log = jax.device_get(step_log)  # also waits for the chunk
+            dt = time.perf_counter() - t0
+            if not first_chunk:  # the first chunk of a process includes compilation
+                frames_timed, time_timed = frames_timed + n * w, time_timed + dt
+            first_chunk = False
+            summary = _summarise(step_log)
+            losses = np.asarray(step_log.metrics["critic_loss"])[np.asarray(step_log.updated)]  # [updates, K]
+            bad = [i for i in range(k) if not np.all(np.isfinite(losses[:, i]))]
+            if bad:
+                kept = (f"the last checkpoint (frame {last_checkpoint:,}) is kept" if last_checkpoint is not None
+                        else "no checkpoint was written")
+                raise FloatingPointError(
+                    f"non-finite critic loss in lane(s) {bad} ({[lane_info[i] for i in bad]}) before frame "
+                    f"{(steps + n) * w}; {kept}. Lower the learning rate or check the data.")
+            steps += n
+    return ts, history, stopped
 
 
 def default_expert_path(config: Config) -> str:

@@ -1,0 +1,88 @@
+"""Checkpoints: a run stopped by a signal and resumed ends exactly as an uninterrupted
+run; a damaged newest checkpoint falls back to the one before; train.py --resume."""
+
+import csv
+import os
+import signal
+
+import jax
+import numpy as np
+import pytest
+
+import train
+from laifo_jax import checkpoint, loop
+from laifo_jax.config import Config
+from tests.test_train import TASK, TINY, expert_file  # noqa: F401  (fixture)
+
+LANES = [{"seed": 0}, {"seed": 1}]
+
+
+def tiny_config():
+    return Config.for_states(TASK, algo="laifo", batch_size=8, hidden_dim=32, replay_capacity=400,
+                             seed_frames=60, num_expl_steps=20, num_train_frames=120, eval_every_frames=40,
+                             num_eval_episodes=2, num_worlds=2, episode_steps=30, num_expert_episodes=2)
+
+
+def run(run_dir, expert_path, resume=False, stop_at=None, checkpoint_every=0):
+    cfg = tiny_config()
+    expert = loop.load_expert_buffer(cfg, str(expert_path))
+
+    def on_eval(agents, frame, returns):
+        if frame == stop_at:
+            os.kill(os.getpid(), signal.SIGINT)  # what Ctrl-C or a scheduler's SIGTERM does
+
+    log = loop.RunLog(str(run_dir), cfg, LANES, "test", resume=resume)
+    try:
+        return loop.train(cfg, expert, jax.random.key(0), LANES, log=log, progress=lambda m: None,
+                          on_eval=on_eval, run_dir=str(run_dir), checkpoint_every=checkpoint_every,
+                          resume=resume)
+    finally:
+        log.close()
+
+
+def rows(run_dir):
+    with open(run_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_stopped_and_resumed_run_equals_an_uninterrupted_run(tmp_path, expert_file):  # noqa: F811
+    full, _, stopped = run(tmp_path / "full", expert_file)
+    assert not stopped
+    _, _, stopped = run(tmp_path / "cut", expert_file, stop_at=40)
+    assert stopped and checkpoint.frames_saved(str(tmp_path / "cut")) == [40]
+    assert max(int(r["frame"]) for r in rows(tmp_path / "cut")) == 40
+    resumed, history, stopped = run(tmp_path / "cut", expert_file, resume=True)
+    assert not stopped and [h["frame"] for h in history] == [80, 120]
+    for a, b in zip(jax.tree_util.tree_leaves(full.agent), jax.tree_util.tree_leaves(resumed.agent)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    np.testing.assert_array_equal(jax.random.key_data(full.key), jax.random.key_data(resumed.key))
+    want, got = rows(tmp_path / "full"), rows(tmp_path / "cut")
+    assert [(r["frame"], r["lane"]) for r in got] == [(r["frame"], r["lane"]) for r in want]  # no duplicates
+    for a, b in zip(want, got):
+        assert a["eval_return"] == b["eval_return"] and a["critic_loss"] == b["critic_loss"]
+
+
+def test_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, expert_file):  # noqa: F811
+    final, _, _ = run(tmp_path / "r", expert_file, checkpoint_every=40)
+    assert checkpoint.frames_saved(str(tmp_path / "r")) == [80, 120]  # the newest two are kept
+    newest = tmp_path / "r" / "checkpoints" / "frame_000000000120"
+    for root, _, files in os.walk(newest):
+        for name in files:
+            if name != "_METADATA" and os.path.getsize(os.path.join(root, name)) > 100:
+                with open(os.path.join(root, name), "r+b") as f:
+                    f.truncate(10)
+    like = {"train": final, "eval_key": jax.random.key(0), "elapsed_s": np.float32(0)}
+    with pytest.warns(UserWarning, match="frame_000000000120 could not be restored.*previous one"):
+        frame, _ = checkpoint.restore_latest(str(tmp_path / "r"), like)
+    assert frame == 80
+
+
+def test_train_py_resume_takes_the_runs_own_settings(tmp_path, expert_file):  # noqa: F811
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit, match="no checkpoint to resume from"):
+        train.main(["--env", TASK, "--algo", "dacfo", "--expert", str(expert_file), "--out-dir", str(out), *TINY])
+        train.main(["--resume", str(out)])
+    with pytest.raises(SystemExit, match="--resume takes the run's own settings; drop --frames"):
+        train.main(["--resume", str(out), "--frames", "10"])
+    with pytest.raises(SystemExit, match="no .*config.json; is it a train.py run directory"):
+        train.main(["--resume", str(tmp_path / "nothing")])
