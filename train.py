@@ -65,6 +65,7 @@ def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
                    "shipped expert if missing)")
     p.add_argument("--out-dir", default=None, help="default runs/TASK_ALGO_TIME")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out-dir")
+    p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR",
                    help="go on with the run in RUN_DIR from its newest checkpoint, with its own settings")
     p.add_argument("--checkpoint-every", type=int, default=0, metavar="FRAMES",
@@ -123,7 +124,7 @@ def main(argv=None):
     else:
         config, lane_info, algo, observation, scale = _new_run(args, envs, jax, Config, SWEEPABLE, loop)
 
-    say = lambda msg: print(msg, file=sys.stderr, flush=True)
+    say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     if scale == "small":
         say("Small-scale run (--scale small, the default without a GPU): "
             f"{config.num_train_frames} frames, {config.num_worlds} worlds per seed, batch "
@@ -227,7 +228,7 @@ def _resumed_run(args, parser):
 
     from laifo_jax.config import Config
 
-    changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every")
+    changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every", "quiet")
                      and getattr(args, a.dest) != a.default)
     if changed:
         raise SystemExit(f"train.py: --resume takes the run's own settings; drop {', '.join('--' + c.replace('_', '-') for c in changed)}.")

@@ -338,6 +338,14 @@ class RunLog:
         self._file.close()
 
 
+def _duration(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "--:--"
+    m, sec = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{sec:02d}" if h else f"{m:02d}:{sec:02d}"
+
+
 class _StopRequests:
     """SIGINT / SIGTERM while training: finish the chunk, checkpoint, stop (then default)."""
 
@@ -428,8 +436,10 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
                 history.append({"frame": frame, "eval_return": returns.mean(axis=1), **summary})
                 if on_eval is not None:
                     on_eval(ts.agent, frame, returns)
+                eta = (cfg.num_train_frames - frame) / fps if fps > 0 else float("nan")
                 progress(f"frame {frame:>9,}/{cfg.num_train_frames:,}  {fps:7.1f} frames/s per lane  "
-                         f"eval return per lane: " + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))
+                         f"ETA {_duration(eta)}  eval return per lane: "
+                         + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))
                 periodic = (checkpoint_every > 0 and frame > 0
                             and frame // checkpoint_every > (last_checkpoint or 0) // checkpoint_every)
                 if run_dir is not None and (periodic or (stop.requested and steps < total_steps)):

@@ -115,6 +115,10 @@ def test_train_renders_and_caches_the_default_expert_data(shipped, tmp_path, mon
     assert (tmp_path / "run" / "metrics.csv").exists()
 
 
+def test_the_quick_start_task_has_a_shipped_expert():
+    assert "cartpole_swingup" in experts.shipped_tasks()  # README: `python train.py` renders from it
+
+
 @pytest.mark.parametrize("task", experts.shipped_tasks())
 def test_shipped_policies_load_and_act(task):
     policy = load_policy(experts.shipped_policy_path(task), task=task)
