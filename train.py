@@ -20,10 +20,14 @@ in parallel, smaller batch and buffer, short episodes): its returns mean nothing
 
 Expert data: `--expert PATH`, the format of laifo_jax/expert_data.py. Without it,
 experts/TASK_{episodes}x{steps}_{size}px.npz, rendered from the package's shipped expert
-policy the first time it is needed (laifo_jax/experts.py). Results: OUT_DIR/metrics.csv (one row per lane per
-evaluation), config.json, command.txt, and policies/laneK_latest.npz and laneK_best.npz
-(encoder + actor of each lane after its latest and its best evaluation, rewritten as the
-run goes; `python -m laifo_jax.rollout --policy` rolls them out into expert data).
+policy the first time it is needed (laifo_jax/experts.py).
+
+Results: OUT_DIR/metrics.csv (one row per lane per evaluation), config.json,
+command.txt, and policies/laneK_latest.npz and laneK_best.npz (encoder + actor of each
+lane after its latest and its best evaluation, rewritten as the run goes; `python -m
+laifo_jax.rollout --policy` rolls them out into expert data). `--checkpoint-every` and
+SIGINT/SIGTERM write checkpoints of the whole training state; `--resume OUT_DIR` goes on
+from the newest one exactly.
 """
 
 from __future__ import annotations
@@ -61,8 +65,8 @@ def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seeds are seed, seed+1, ...")
     p.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
                    help="one lane per value (times each seed); repeatable")
-    p.add_argument("--expert", default=None, help="expert data .npz (default: experts/TASK_ExT_Spx.npz, rendered from the "
-                   "shipped expert if missing)")
+    p.add_argument("--expert", default=None, help="expert data .npz (default: experts/TASK_ExT_Spx.npz, "
+                   "rendered from the shipped expert if missing)")
     p.add_argument("--out-dir", default=None, help="default runs/TASK_ALGO_TIME")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out-dir")
     p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
@@ -231,7 +235,8 @@ def _resumed_run(args, parser):
     changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every", "quiet")
                      and getattr(args, a.dest) != a.default)
     if changed:
-        raise SystemExit(f"train.py: --resume takes the run's own settings; drop {', '.join('--' + c.replace('_', '-') for c in changed)}.")
+        flags = ", ".join("--" + c.replace("_", "-") for c in changed)
+        raise SystemExit(f"train.py: --resume takes the run's own settings; drop {flags}.")
     path = os.path.join(args.resume, "config.json")
     try:
         with open(path) as f:

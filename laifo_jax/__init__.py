@@ -27,7 +27,8 @@ Many seeds at once: `jax.vmap(lambda k: lj.init(cfg, k, cfg.obs_shape, 6))(keys)
 `jax.vmap(lj.update)(states, agent_batches, expert_batches, keys)`. The whole on-device
 loop, seeds and sweeps as vmapped lanes: `laifo_jax.loop` (`Trainer`, `train`), which
 `train.py` drives; `laifo_jax.rollout` records episodes of a policy as expert data and
-`laifo_jax.policy` saves and loads trained policies.
+`laifo_jax.policy` saves and loads trained policies. The baselines are pure steps over
+the same `AgentState`: `laifo_jax.patchail.update` (PatchAIL-W) and `laifo_jax.bc.bc_step`.
 """
 
 __version__ = "0.1.0"
@@ -42,6 +43,7 @@ from laifo_jax.expert_data import (ExpertData, ExpertDataError, ExpertDataNotFou
                                    load_expert_data, save_expert_data)
 from laifo_jax.networks import Actor, Critic, Discriminator, Encoder, Networks
 from laifo_jax.replay import (ExpertBuffer, ExpertTransition, ReplayBuffer, Transition)
+from laifo_jax import bc, patchail  # noqa: E402  (the baselines, over the same AgentState)
 
 __all__ = [
     "Config", "TASKS", "EXPERT_RETURNS", "SWEEPABLE",
@@ -51,5 +53,5 @@ __all__ = [
     "ReplayBuffer", "ExpertBuffer", "Transition", "ExpertTransition",
     "ExpertData", "ExpertDataError", "ExpertDataNotFound", "load_expert_data", "save_expert_data",
     "Encoder", "Actor", "Critic", "Discriminator", "Networks", "random_shift",
-    "augment", "distributions", "expert_data", "losses", "networks", "replay",
+    "augment", "distributions", "expert_data", "losses", "networks", "replay", "bc", "patchail",
 ]

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from laifo_jax import report
+from laifo_jax import experts, report
 from laifo_jax.config import Config
 from laifo_jax.loop import RunLog
+from laifo_jax.policy import load_policy
 
 
 def fake_run(root, name, task, algo, returns_per_lane, lane_info=None, frames=1000, **config):
@@ -19,7 +20,8 @@ def fake_run(root, name, task, algo, returns_per_lane, lane_info=None, frames=10
     log.close()
 
 
-def test_report_groups_lanes_and_compares_with_the_paper(tmp_path):
+def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
+    monkeypatch.setattr(experts, "SHIPPED_DIR", tmp_path / "no_experts")  # normalise by the paper's 881
     fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700, 860], [0, 500, 880]])
     fake_run(tmp_path, "b", "cartpole_swingup", "laifo", [[0, 100, 400]])  # a third seed, another run
     fake_run(tmp_path, "c", "cartpole_swingup", "lail", [[0, 300, 500]], frames=3000)  # cut short
@@ -40,6 +42,13 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path):
     assert (tmp_path / "plots" / "cartpole_swingup.png").stat().st_size > 1000
     assert (tmp_path / "plots" / "cup_catch.png").exists()
     assert (tmp_path / "README.md").read_text() == body
+
+
+def test_report_normalises_by_the_shipped_experts_measured_return(tmp_path):
+    fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700]])
+    shipped = load_policy(experts.shipped_policy_path("cartpole_swingup")).meta["expert_return_mean"]
+    assert report.expert_return("cartpole_swingup") == shipped
+    assert f"| {700 / shipped:.2f} |" in report.build(str(tmp_path))
 
 
 def test_report_survives_a_row_cut_off_by_a_killed_run(tmp_path):
