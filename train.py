@@ -69,6 +69,8 @@ def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
                    "rendered from the shipped expert if missing)")
     p.add_argument("--out-dir", default=None, help="default runs/TASK_ALGO_TIME")
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out-dir")
+    p.add_argument("--device", choices=["auto", "gpu"], default="auto",
+                   help="gpu: stop with an error unless JAX sees a GPU (default: whatever JAX sees)")
     p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR",
                    help="go on with the run in RUN_DIR from its newest checkpoint, with its own settings")
@@ -119,6 +121,10 @@ def main(argv=None):
 
     parser = build_parser(Config, ALGOS, sorted(envs.TASKS))
     args = parser.parse_args(argv)
+    if args.device == "gpu" and jax.default_backend() != "gpu":
+        raise SystemExit(f"train.py: --device gpu, but JAX sees no GPU (backend {jax.default_backend()!r}, "
+                         f"devices {jax.devices()}); install JAX with CUDA (pip install -e '.[cuda]') on a "
+                         "machine with an NVIDIA driver, or leave --device out to run on what JAX sees.")
     if args.resume is not None:
         config, lane_info, saved_expert = _resumed_run(args, parser)
         algo, observation = config.algo, config.observation
@@ -134,6 +140,12 @@ def main(argv=None):
             f"{config.num_train_frames} frames, {config.num_worlds} worlds per seed, batch "
             f"{config.batch_size}, {config.episode_steps}-step episodes. This tests the pipeline; "
             "its returns are not the paper's. Use --scale paper on a GPU.")
+
+    try:
+        trainer = loop.Trainer(config, len(lane_info))
+        trainer.check_memory()  # before anything is allocated or rendered
+    except (MemoryError, ValueError) as e:
+        raise SystemExit(f"train.py: {e}")
 
     expert_path = args.expert or loop.default_expert_path(config)
     try:
@@ -161,7 +173,6 @@ def main(argv=None):
         f"logging to {log.path}")
     best = [_saved_best(out_dir, lane) for lane in range(len(lane_info))]
 
-    trainer = loop.Trainer(config, len(lane_info))
 
     def save_policies(agents, frame, returns):
         # Latest and best-so-far policy of every lane, after every evaluation.
@@ -232,7 +243,7 @@ def _resumed_run(args, parser):
 
     from laifo_jax.config import Config
 
-    changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every", "quiet")
+    changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every", "quiet", "device")
                      and getattr(args, a.dest) != a.default)
     if changed:
         flags = ", ".join("--" + c.replace("_", "-") for c in changed)

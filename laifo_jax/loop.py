@@ -90,6 +90,17 @@ def lanes(num_seeds: int, sweep: Optional[dict] = None) -> list[dict]:
             for s in range(num_seeds) for combo in itertools.product(*(sweep[n] for n in names))]
 
 
+def device_memory_bytes() -> Optional[int]:
+    """Memory of the default device: the allocator's limit on a GPU, physical RAM on a CPU."""
+    stats = jax.devices()[0].memory_stats() or {}
+    if "bytes_limit" in stats:
+        return int(stats["bytes_limit"])
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def _updates_schedule(config: Config) -> tuple[int, int]:
     """(updates per update step, env steps between update steps)."""
     w, ue = config.num_worlds, config.update_every
@@ -144,8 +155,27 @@ class Trainer:
 
     # -- init -------------------------------------------------------------------------
 
+    def replay_bytes(self) -> int:
+        """Device bytes of the K lanes' replay buffers (frames or states, actions, rewards, flags)."""
+        cfg = self.config
+        frame = cfg.frame_size * cfg.frame_size * 3 if self.pixels else 4 * self.obs_shape[0]
+        return self.num_lanes * cfg.replay_capacity * (frame + 4 * self.action_dim + 4 + 1)
+
+    def check_memory(self) -> None:
+        """Refuse, before allocating, replay buffers that cannot fit the device (MemoryError)."""
+        need, have = self.replay_bytes(), device_memory_bytes()
+        if have is None or need <= 0.9 * have:
+            return
+        cfg, k = self.config, self.num_lanes
+        fits = int(0.8 * have * cfg.replay_capacity / need)
+        raise MemoryError(
+            f"the replay buffers need {need / 1e9:.1f} GB ({k} lane(s) x {cfg.replay_capacity:,} slots) but "
+            f"{jax.devices()[0].device_kind} has {have / 1e9:.1f} GB; lower --replay-capacity (to about "
+            f"{fits:,} with {k} lane(s)) or run fewer lanes (--num-seeds, --sweep).")
+
     def init(self, key: jax.Array, lane_hparams: Optional[dict] = None) -> TrainState:
         """Fresh state. key: [K] lane keys; lane_hparams: name -> [K] values of SWEEPABLE."""
+        self.check_memory()
         k = self.num_lanes
         if key.shape != (k,):
             raise ValueError(f"Trainer.init: need one key per lane, shape ({k},), got {key.shape}.")

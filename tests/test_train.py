@@ -83,9 +83,12 @@ def test_refuses_to_overwrite_a_run(tmp_path, expert_file):
     (["--sweep", "hidden_dim=1,2"], "cannot be swept; choose one of lr"),
     (["--sweep", "lr"], "NAME=V1,V2"),
     (["--num-worlds", "3"], "Config.num_worlds=3"),
+    (["--device", "gpu"], "--device gpu, but JAX sees no GPU"),
+    (["--replay-capacity", "100000000000"], r"replay buffers need .* GB .* lower --replay-capacity \(to about"),
     (["--expert", "/nonexistent/x.npz"], "expert data file '/nonexistent/x.npz' does not exist.*laifo_jax.rollout"),
 ])
-def test_bad_input_names_the_problem(tmp_path, args, match):
+def test_bad_input_names_the_problem(tmp_path, args, match, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # nothing may be written into the repository
     with pytest.raises(SystemExit, match=match):
         train.main(["--out-dir", str(tmp_path / "r"), *TINY, *args])
 
