@@ -49,13 +49,6 @@ SMALL_SCALE = dict(  # CPU pipeline run, not a result: ~100 updates, each ~1.5 s
 _OWN_FLAGS = {"task_name": "--env", "algo": "--algo", "num_train_frames": "--frames",
               "observation": "--algo"}
 
-# --algo NAME -> (Config.algo, Config.observation)
-ALGOS = {"laifo": ("laifo", "pixels"), "lail": ("lail", "pixels"),
-         "dacfo": ("laifo", "states"), "dac": ("lail", "states"), "expert": ("rl", "states"),
-         "drqv2": ("rl", "pixels"), "bc": ("bc", "pixels"),
-         "patchail": ("patchail", "pixels")}
-
-
 def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="cartpole_swingup", help=f"task; one of: {', '.join(tasks)}")
@@ -114,7 +107,8 @@ def main(argv=None):
     import jax
     from laifo_jax import bc, loop
     from laifo_jax.agent import SWEEPABLE
-    from laifo_jax.config import Config
+    from laifo_jax.config import RUN_ALGOS as ALGOS  # --algo NAME -> (Config.algo, Config.observation)
+    from laifo_jax.config import Config, run_algo_name
     from laifo_jax.expert_data import ExpertDataError, ExpertDataNotFound
     from laifo_jax.experts import ensure_expert_data
     from laifo_jax.policy import save_policy
@@ -129,7 +123,7 @@ def main(argv=None):
         config, lane_info, saved_expert = _resumed_run(args, parser)
         algo, observation = config.algo, config.observation
         args.env, args.expert, args.out_dir = config.task_name, saved_expert, args.resume
-        args.algo = next(name for name, pair in ALGOS.items() if pair == (algo, observation))
+        args.algo = run_algo_name(algo, observation)
         scale = "resumed"
     else:
         config, lane_info, algo, observation, scale = _new_run(args, envs, jax, Config, SWEEPABLE, loop)
@@ -210,6 +204,7 @@ def main(argv=None):
 
 def _new_run(args, envs, jax, Config, sweepable, loop):
     """(config, lane_info, algo, observation, scale) of a fresh run from the flags."""
+    from laifo_jax.config import RUN_ALGOS as ALGOS
     if args.env not in envs.TASKS:
         raise SystemExit(f"train.py: unknown --env {args.env!r}. Valid tasks: {', '.join(sorted(envs.TASKS))}.")
     if args.algo not in ALGOS:

@@ -346,6 +346,14 @@ def update(state: AgentState, agent_batch: Transition, expert_batch: Optional[Ex
         reward = reward_d + agent_batch.reward if cfg.task_reward else reward_d
         metrics["imitation_reward"] = jnp.mean(reward_d)
 
+    return rl_steps(state, agent_batch, reward, std, aug, keys, metrics)
+
+
+def rl_steps(state: AgentState, agent_batch: Transition, reward: jax.Array, std: jax.Array, aug, keys,
+             metrics: dict):
+    """Steps 4-6 from the critic's `reward` [B]: critic + encoder on fresh shifts (`aug`),
+    actor, target; then the step counter. Shared by every algorithm that learns a critic
+    (PatchAIL too). `keys` is an iterator of keys. Returns (state, metrics)."""
     # 4. critic + encoder
     c_batch = CriticBatch(obs=aug(agent_batch.obs), action=agent_batch.action, reward=reward,
                           discount=agent_batch.discount, next_obs=aug(agent_batch.next_obs), std=std)

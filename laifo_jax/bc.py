@@ -23,6 +23,7 @@ from laifo_jax import agent as agent_lib
 from laifo_jax.agent import AgentState
 from laifo_jax.augment import random_shift
 from laifo_jax.distributions import truncated_normal_sample
+from laifo_jax.losses import soft_update
 from laifo_jax.replay import ExpertBuffer, ExpertTransition, expert_sample
 
 _STD = 0.1  # the reference's fixed BC noise
@@ -57,8 +58,7 @@ def bc_step(state: BCState, batch: ExpertTransition, key: jax.Array):
     lr = agent.hparams["lr"]
     encoder, encoder_opt = agent_lib._apply_updates(g_enc, agent.encoder_opt, agent.encoder, lr)
     actor, actor_opt = agent_lib._apply_updates(g_actor, agent.actor_opt, agent.actor, lr)
-    tau = agent.hparams["critic_target_tau"]
-    average = jax.tree_util.tree_map(lambda a, p: (1 - tau) * a + tau * p, state.actor_average, actor)
+    average = soft_update(state.actor_average, actor, agent.hparams["critic_target_tau"])
     agent = agent.replace(encoder=encoder, encoder_opt=encoder_opt, actor=actor, actor_opt=actor_opt,
                           step=agent.step + 1)
     return state.replace(agent=agent, actor_average=average), {"bc_loss": loss}
@@ -74,14 +74,13 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
     """`config.bc_steps` BC steps per lane (lanes vmapped), evaluated with `trainer.evaluate`
     at step 0 and 10 times along the way. Rows of `log` count gradient steps as frames.
     Returns (final vmapped BCState, history)."""
+    from laifo_jax.loop import lane_keys_and_hparams
+
     k = len(lane_info)
-    keys = jnp.stack([jax.random.fold_in(key, info["seed"]) for info in lane_info])
-    states = [jax.jit(lambda kk: init(config, kk, trainer.obs_shape, trainer.action_dim))(kk) for kk in keys]
-    state = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *states)
-    for name in agent_lib.SWEEPABLE:
-        if name in lane_info[0]:
-            values = jnp.asarray([info[name] for info in lane_info], jnp.float32)
-            state = state.replace(agent=state.agent.replace(hparams={**state.agent.hparams, name: values}))
+    keys, hparams = lane_keys_and_hparams(key, lane_info)
+    init_lane = jax.jit(lambda kk: init(config, kk, trainer.obs_shape, trainer.action_dim))
+    state = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[init_lane(kk) for kk in keys])
+    state = state.replace(agent=state.agent.replace(hparams={**state.agent.hparams, **hparams}))
 
     def one(carry, _):
         s, kk = carry

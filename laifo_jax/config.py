@@ -20,6 +20,16 @@ from laifo_jax.paper import EXPERT_RETURNS  # noqa: F401  (re-exported: Config u
 # discriminator on pixel pairs (laifo_jax/patchail.py).
 ALGOS = ("laifo", "lail", "rl", "bc", "patchail")
 NEEDS_EXPERT_ACTIONS = ("lail", "bc")
+
+# The algorithm names of train.py's --algo -> (Config.algo, Config.observation).
+RUN_ALGOS = {"laifo": ("laifo", "pixels"), "lail": ("lail", "pixels"),
+             "dacfo": ("laifo", "states"), "dac": ("lail", "states"), "expert": ("rl", "states"),
+             "drqv2": ("rl", "pixels"), "bc": ("bc", "pixels"), "patchail": ("patchail", "pixels")}
+
+
+def run_algo_name(algo: str, observation: str) -> str:
+    """The --algo name of a (Config.algo, Config.observation) pair (the pair itself if none)."""
+    return next((name for name, pair in RUN_ALGOS.items() if pair == (algo, observation)), algo)
 OBSERVATIONS = ("pixels", "states")
 
 # Per-task settings of the reference's task/*.yaml files: which std-schedule group a task

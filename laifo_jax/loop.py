@@ -101,6 +101,14 @@ def device_memory_bytes() -> Optional[int]:
         return None
 
 
+def lane_keys_and_hparams(key: jax.Array, lane_info: list[dict]) -> tuple[jax.Array, dict]:
+    """[K] lane keys (each folds in its lane's seed) and name -> [K] swept values."""
+    keys = jnp.stack([jax.random.fold_in(key, info["seed"]) for info in lane_info])
+    hparams = {name: jnp.asarray([info[name] for info in lane_info], jnp.float32)
+               for name in SWEEPABLE if name in lane_info[0]}
+    return keys, hparams
+
+
 def _updates_schedule(config: Config) -> tuple[int, int]:
     """(updates per update step, env steps between update steps)."""
     w, ue = config.num_worlds, config.update_every
@@ -419,9 +427,7 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
     progress = progress or (lambda msg: print(msg, file=sys.stderr, flush=True))
     cfg, k = config, len(lane_info)
     trainer = trainer or Trainer(cfg, k)
-    lane_keys = jnp.stack([jax.random.fold_in(key, info["seed"]) for info in lane_info])
-    hparams = {name: jnp.asarray([info[name] for info in lane_info], jnp.float32)
-               for name in SWEEPABLE if name in lane_info[0]}
+    lane_keys, hparams = lane_keys_and_hparams(key, lane_info)
     ts = trainer.init(lane_keys, hparams)
     eval_key = jax.random.fold_in(key, 1 << 30)
     w = cfg.num_worlds

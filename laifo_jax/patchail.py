@@ -127,12 +127,4 @@ def update(state, agent_batch, expert_batch, key, step=None):
     metrics.update({"imitation_reward": jnp.mean(reward_d), "similarity": jnp.mean(rate * sim)})
 
     # critic + encoder, actor, target: LAIfO's steps on the agent's own shifts
-    c_batch = agent_lib.CriticBatch(obs=aug(agent_batch.obs), action=agent_batch.action, reward=reward,
-                                    discount=agent_batch.discount, next_obs=aug(agent_batch.next_obs), std=std)
-    state, m_critic, z = agent_lib._critic_update(state, c_batch, next(keys))
-    state, m_actor = agent_lib.actor_step(state, agent_lib.ActorBatch(features=z, std=std), next(keys))
-    state = agent_lib.target_update(state)
-    metrics.update(m_critic)
-    metrics.update(m_actor)
-    metrics.update({"batch_reward": jnp.mean(agent_batch.reward), "stddev": std})
-    return state.replace(step=state.step + 1), metrics
+    return agent_lib.rl_steps(state, agent_batch, reward, std, aug, keys, metrics)

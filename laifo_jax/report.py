@@ -19,12 +19,12 @@ import collections
 import csv
 import dataclasses
 import json
-import math
 import os
 from typing import Optional
 
 import numpy as np
 
+from laifo_jax.config import run_algo_name
 from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF
 
 _THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's return
@@ -47,10 +47,7 @@ class Lane:
 
 def algo_name(config: dict, lane: dict) -> str:
     """train.py's --algo name of a lane, from its run's config and its swept values."""
-    base = {("laifo", "pixels"): "laifo", ("lail", "pixels"): "lail", ("laifo", "states"): "dacfo",
-            ("lail", "states"): "dac", ("rl", "states"): "expert", ("rl", "pixels"): "drqv2",
-            ("bc", "pixels"): "bc", ("patchail", "pixels"): "patchail"}
-    name = base.get((config["algo"], config.get("observation", "pixels")), config["algo"])
+    name = run_algo_name(config["algo"], config.get("observation", "pixels"))
     if name in ("laifo", "lail", "dac", "dacfo"):
         if config.get("task_reward"):
             name += "+reward"

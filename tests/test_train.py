@@ -45,12 +45,17 @@ def read_rows(out_dir):
         return list(csv.DictReader(f))
 
 
-@pytest.mark.parametrize("algo", ["laifo", "lail", "patchail"])
-def test_tiny_run_with_two_vmapped_seeds_writes_a_log(tmp_path, expert_file, algo):
+def tiny_two_seed_run(tmp_path, expert_file, algo):
+    """train.py --algo ALGO with 2 seeds at the TINY sizes: (run dir, metrics rows)."""
     out = tmp_path / "run"
     train.main(["--env", TASK, "--algo", algo, "--num-seeds", "2", "--expert", str(expert_file),
                 "--out-dir", str(out), *TINY])
-    rows = read_rows(out)
+    return out, read_rows(out)
+
+
+@pytest.mark.parametrize("algo", ["laifo", "lail", "patchail"])
+def test_tiny_run_with_two_vmapped_seeds_writes_a_log(tmp_path, expert_file, algo):
+    out, rows = tiny_two_seed_run(tmp_path, expert_file, algo)
     assert [(int(r["frame"]), int(r["lane"])) for r in rows] == [(f, l) for f in (0, 40, 80, 120) for l in (0, 1)]
     assert [int(r["seed"]) for r in rows[:2]] == [0, 1]
     assert rows[2]["critic_loss"] == "nan" and int(rows[2]["train_episodes"]) == 0  # no update before frame 60
@@ -135,10 +140,7 @@ def test_sweep_reaches_the_lanes_and_lanes_of_one_seed_share_their_init(expert_f
 @pytest.mark.parametrize("algo", ["dacfo", "dac", "expert"])
 def test_state_based_algos_share_the_loop(tmp_path, expert_file, algo):
     """DACfO / DAC (expert states, + actions) and the state-based expert (task reward)."""
-    out = tmp_path / "run"
-    train.main(["--env", TASK, "--algo", algo, "--num-seeds", "2", "--expert", str(expert_file),
-                "--out-dir", str(out), *TINY])
-    rows = read_rows(out)
+    out, rows = tiny_two_seed_run(tmp_path, expert_file, algo)
     assert len(rows) == 8
     for r in rows[4:]:
         assert np.isfinite(float(r["critic_loss"])) and np.isfinite(float(r["eval_return"]))
