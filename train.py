@@ -22,12 +22,15 @@ Expert data: `--expert PATH`, the format of laifo_jax/expert_data.py. Without it
 experts/TASK_{episodes}x{steps}_{size}px.npz, rendered from the package's shipped expert
 policy the first time it is needed (laifo_jax/experts.py).
 
-Results: OUT_DIR/metrics.csv (one row per lane per evaluation), config.json,
-command.txt, and policies/laneK_latest.npz and laneK_best.npz (encoder + actor of each
-lane after its latest and its best evaluation, rewritten as the run goes; `python -m
-laifo_jax.rollout --policy` rolls them out into expert data). `--checkpoint-every` and
-SIGINT/SIGTERM write checkpoints of the whole training state; `--resume OUT_DIR` goes on
-from the newest one exactly.
+Results: OUT_DIR/metrics.csv (one row per lane per evaluation), tensorboard/laneK/
+(`tensorboard --logdir OUT_DIR/tensorboard`), config.json (with the device, code and
+package versions), command.txt, videos/ (mp4 of evaluation episodes beside the
+expert's, `--video-every`), and policies/laneK_latest.npz and laneK_best.npz (encoder +
+actor of each lane after its latest and its best evaluation, rewritten as the run goes;
+`python -m laifo_jax.rollout --policy` rolls them out into expert data).
+`--checkpoint-every` and SIGINT/SIGTERM write checkpoints/ of the whole training state;
+`--resume OUT_DIR` goes on from the newest one exactly. `--devices D` splits the lanes
+over D local GPUs (default: as many as divide the lanes evenly).
 """
 
 from __future__ import annotations
@@ -64,12 +67,18 @@ def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace a run already in --out-dir")
     p.add_argument("--device", choices=["auto", "gpu"], default="auto",
                    help="gpu: stop with an error unless JAX sees a GPU (default: whatever JAX sees)")
+    p.add_argument("--devices", type=int, default=None, metavar="D",
+                   help="split the lanes over D local devices (default: as many as divide the lanes evenly)")
     p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR",
                    help="go on with the run in RUN_DIR from its newest checkpoint, with its own settings")
-    p.add_argument("--checkpoint-every", type=int, default=0, metavar="FRAMES",
-                   help="checkpoint the whole training state every FRAMES frames (0: only when stopped "
-                        "by SIGINT/SIGTERM); it includes the replay buffers (~21 GB per 1M-slot lane)")
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="FRAMES",
+                   help="checkpoint the whole training state every FRAMES frames, and always when stopped "
+                        "by SIGINT/SIGTERM (0: only then). It includes the replay buffers, ~21 GB per "
+                        "1M-slot lane, so the paper scale's default is 0; --scale small's is every evaluation")
+    p.add_argument("--video-every", type=int, default=None, metavar="FRAMES",
+                   help="mp4 videos of the evaluations at every FRAMES frames and of the last one, beside "
+                        "the expert's (default: the first and the last evaluation; 0: none)")
     p.add_argument("--scale", choices=["paper", "small"], default=None,
                    help="paper: the paper's protocol (default on a GPU); small: minutes on a CPU "
                         "(default without a GPU)")
@@ -120,13 +129,20 @@ def main(argv=None):
                          f"devices {jax.devices()}); install JAX with CUDA (pip install -e '.[cuda]') on a "
                          "machine with an NVIDIA driver, or leave --device out to run on what JAX sees.")
     if args.resume is not None:
-        config, lane_info, saved_expert = _resumed_run(args, parser)
+        config, lane_info, saved_expert, options = _resumed_run(args, parser)
         algo, observation = config.algo, config.observation
         args.env, args.expert, args.out_dir = config.task_name, saved_expert, args.resume
         args.algo = run_algo_name(algo, observation)
         scale = "resumed"
     else:
         config, lane_info, algo, observation, scale = _new_run(args, envs, jax, Config, SWEEPABLE, loop)
+        options = {"num_devices": args.devices or loop.default_num_devices(len(lane_info)),
+                   "checkpoint_every": config.eval_every_frames if scale == "small" else 0,
+                   "video_every": config.num_train_frames}
+    for name in ("checkpoint_every", "video_every"):  # flags given now win, also on resume
+        if getattr(args, name) is not None:
+            options[name] = getattr(args, name)
+    num_devices = options["num_devices"]
 
     say = (lambda msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     if scale == "small":
@@ -136,7 +152,7 @@ def main(argv=None):
             "its returns are not the paper's. Use --scale paper on a GPU.")
 
     try:
-        trainer = loop.Trainer(config, len(lane_info))
+        trainer = loop.Trainer(config, len(lane_info), num_devices=num_devices)
         trainer.check_memory()  # before anything is allocated or rendered
     except (MemoryError, ValueError) as e:
         raise SystemExit(f"train.py: {e}")
@@ -160,11 +176,12 @@ def main(argv=None):
     command = " ".join(shlex.quote(a) for a in ["python", "train.py", *argv_used])
     try:
         log = loop.RunLog(out_dir, config, lane_info, command, overwrite=args.overwrite, expert_path=args.expert
-                          or (None if algo == "rl" else expert_path), resume=args.resume is not None)
+                          or (None if algo == "rl" else expert_path), resume=args.resume is not None,
+                          run_options=options)
     except FileExistsError as e:
         raise SystemExit(f"train.py: {e}")
-    say(f"{args.algo} on {args.env}: {len(lane_info)} lane(s) {lane_info} on {jax.devices()[0].device_kind}; "
-        f"logging to {log.path}")
+    say(f"{args.algo} on {args.env}: {len(lane_info)} lane(s) {lane_info} on {num_devices} x "
+        f"{jax.devices()[0].device_kind}; logging to {log.path}")
     best = [_saved_best(out_dir, lane) for lane in range(len(lane_info))]
 
 
@@ -188,9 +205,9 @@ def main(argv=None):
         else:
             _, history, stopped = loop.train(
                 config, expert, jax.random.key(0), lane_info, log=log, progress=say, on_eval=save_policies,
-                trainer=trainer, run_dir=out_dir, checkpoint_every=args.checkpoint_every,
-                resume=args.resume is not None)
-    except FileNotFoundError as e:
+                trainer=trainer, run_dir=out_dir, checkpoint_every=options["checkpoint_every"],
+                resume=args.resume is not None, video_every=options["video_every"])
+    except (FileNotFoundError, loop.RunComplete) as e:
         raise SystemExit(f"train.py: {e}")
     finally:
         log.close()
@@ -233,12 +250,14 @@ def _new_run(args, envs, jax, Config, sweepable, loop):
 
 
 def _resumed_run(args, parser):
-    """(config, lane_info, expert path) of the run in --resume RUN_DIR, as it was started."""
+    """(config, lane_info, expert path, run options) of the run in --resume RUN_DIR, as it was
+    started (a checkpoint keeps each device's worlds apart, so a run resumes on as many devices)."""
     import json
 
     from laifo_jax.config import Config
 
-    changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every", "quiet", "device")
+    changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every", "video_every",
+                                                                      "quiet", "device")
                      and getattr(args, a.dest) != a.default)
     if changed:
         flags = ", ".join("--" + c.replace("_", "-") for c in changed)
@@ -249,7 +268,8 @@ def _resumed_run(args, parser):
             saved = json.load(f)
     except FileNotFoundError:
         raise SystemExit(f"train.py: --resume {args.resume!r}: no {path}; is it a train.py run directory?")
-    return Config(**saved["config"]), saved["lanes"], saved.get("expert")
+    options = {"num_devices": 1, "checkpoint_every": 0, "video_every": 0, **saved.get("run_options", {})}
+    return Config(**saved["config"]), saved["lanes"], saved.get("expert"), options
 
 
 def _saved_best(out_dir: str, lane: int) -> float:

@@ -2,6 +2,7 @@
 
     python benchmarks/training.py                       # cheetah_run, K in {1, 4}
     python benchmarks/training.py --task walker_walk --lanes 1 2 4 8 --worlds 1
+    python benchmarks/training.py --lanes 8 --devices 1 2    # 8 seeds on 1 GPU, then split over 2
 
 Each K runs in its own process (so that peak device memory is its own): a Trainer with
 K vmapped lanes and W worlds per lane at the paper's sizes (batch 256, hidden 1024, 84x84x9,
@@ -30,9 +31,9 @@ TINY = dict(frame_size=32, batch_size=8, hidden_dim=32, feature_dim=8, seed_fram
             num_expl_steps=20, num_expert_episodes=2, episode_steps=30, num_eval_episodes=2)
 
 
-def one(task: str, k: int, w: int, capacity: int, tiny: bool) -> dict:
+def one(task: str, k: int, w: int, capacity: int, tiny: bool, devices: int = 1) -> dict:
     cfg = lj.Config.for_task(task, num_worlds=w, replay_capacity=capacity, **(TINY if tiny else {}))
-    trainer = loop.Trainer(cfg, k)
+    trainer = loop.Trainer(cfg, k, num_devices=devices)
     s = cfg.frame_size
     frames = jax.jit(lambda key: jax.random.randint(
         key, (cfg.num_expert_episodes, cfg.episode_steps + 1, s, s, 3), 0, 256).astype(jnp.uint8))(jax.random.key(1))
@@ -51,7 +52,7 @@ def one(task: str, k: int, w: int, capacity: int, tiny: bool) -> dict:
     returns = jax.block_until_ready(trainer.evaluate(ts.agent, jax.random.key(3)))
     eval_s = time.perf_counter() - t0
     fps = steps * w / train_s
-    return {"task": task, "lanes": k, "worlds": w, "capacity": capacity, "frames_per_s_per_lane": fps,
+    return {"task": task, "lanes": k, "devices": devices, "worlds": w, "capacity": capacity, "frames_per_s_per_lane": fps,
             "updates_per_s_per_lane": updates / train_s, "eval_s": eval_s,
             "compile_and_seed_s": compile_and_seed_s, "peak_gb": common.peak_memory_gb(),
             "finite": bool(jnp.all(jnp.isfinite(returns)) and jnp.all(jnp.isfinite(log.metrics["critic_loss"]))),
@@ -64,31 +65,35 @@ def main(argv=None):
     p.add_argument("--lanes", nargs="+", type=int, default=[1, 4])
     p.add_argument("--worlds", type=int, default=1, help="envs per lane (paper: 1)")
     p.add_argument("--capacity", type=int, default=None,
-                   help="replay slots per lane (default: 1M for one lane, 1.6M / K for K lanes)")
+                   help="replay slots per lane (default: 1M for one lane per device, 1.6M / L for L lanes "
+                        "per device)")
+    p.add_argument("--devices", nargs="+", type=int, default=[1],
+                   help="local devices to split the lanes over (each K runs with each D that divides it)")
     p.add_argument("--tiny", action="store_true", help="tiny sizes: a CPU smoke test of this script, "
                    "writes nothing")
-    p.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--one", type=int, nargs=2, default=None, help=argparse.SUPPRESS)  # K D
     args = p.parse_args(argv)
     if args.one is not None:
-        cap = args.capacity or min(1_000_000, 1_600_000 // args.one)
-        print("RESULT " + json.dumps(one(args.task, args.one, args.worlds, cap, args.tiny)), flush=True)
+        k, d = args.one
+        cap = args.capacity or min(1_000_000, 1_600_000 * d // k)
+        print("RESULT " + json.dumps(one(args.task, k, args.worlds, cap, args.tiny, d)), flush=True)
         return
     rows, results = [], []
-    for k in args.lanes:
-        cmd = [sys.executable, __file__, "--task", args.task, "--worlds", str(args.worlds), "--one", str(k)]
+    for k, d in [(k, d) for k in args.lanes for d in args.devices if k % d == 0]:
+        cmd = [sys.executable, __file__, "--task", args.task, "--worlds", str(args.worlds), "--one", str(k), str(d)]
         cmd += ["--capacity", str(args.capacity)] if args.capacity else []
         cmd += ["--tiny"] if args.tiny else []
         out = subprocess.run(cmd, capture_output=True, text=True)
         lines = [l for l in out.stdout.splitlines() if l.startswith("RESULT ")]
         if out.returncode or not lines:
             print(out.stdout[-3000:], out.stderr[-3000:], file=sys.stderr)
-            rows.append(f"| {k} | {args.worlds} | failed (exit {out.returncode}) | | | | | | |")
+            rows.append(f"| {k} | {d} | {args.worlds} | failed (exit {out.returncode}) | | | | | | |")
             continue
         r = json.loads(lines[-1][len("RESULT "):])
         results.append(r)
         print(r, flush=True)
         peak = "n/a" if r["peak_gb"] is None else f"{r['peak_gb']:.1f}"
-        rows.append(f"| {k} | {r['worlds']} | {r['capacity']:,} | {r['frames_per_s_per_lane']:,.0f} | "
+        rows.append(f"| {k} | {d} | {r['worlds']} | {r['capacity']:,} | {r['frames_per_s_per_lane']:,.0f} | "
                     f"{k * r['frames_per_s_per_lane']:,.0f} | {r['updates_per_s_per_lane']:,.0f} | "
                     f"{r['eval_s']:.1f} | {r['hours_1m'] * 60:.0f} | {peak} |")
     device = common.device_name()
@@ -98,9 +103,9 @@ def main(argv=None):
         "per lane at batch 256), timed over one chunk of seed_frames frames after a compiling chunk. "
         "Expert frames are random (throughput only). 1M-frame minutes = 1M / frames/s + 100 evaluations.",
         "",
-        "| lanes | worlds/lane | replay slots/lane | frames/s per lane | frames/s total | updates/s per lane "
-        "| one eval (s) | 1M frames (min) | peak GB |",
-        "|---|---|---|---|---|---|---|---|---|", *rows, ""])
+        "| lanes | devices | worlds/lane | replay slots/lane | frames/s per lane | frames/s total | updates/s per "
+        "lane | one eval (s) | 1M frames (min) | peak GB (device 0) |",
+        "|---|---|---|---|---|---|---|---|---|---|", *rows, ""])
     print(body)
     if not args.tiny:
         common.write_section(common.BENCHMARKS_MD, f"## training loop: {device}", body)

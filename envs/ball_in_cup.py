@@ -30,19 +30,17 @@ class Catch(core.Task):
         # in_target's per-axis margin: target half-size (x, z) less the ball radius
         self._room = np.asarray(m.site_size[self._target, _XZ] - m.geom_size[ball_geom, 0], np.float32)
 
-    def initialize(self, physics, key):
+    def initialize(self, physics, keys):
         # dm_control redraws the ball position until nothing is in contact; the cup stays
         # at its origin and everything starts at rest.
-        n = physics.num_worlds
-        qpos0 = jnp.tile(jnp.asarray(self.model.qpos0, jnp.float32), (n, 1))
+        qpos0 = jnp.asarray(self.model.qpos0, jnp.float32)
 
-        def propose(k):
+        def one_world(k):
             kx, kz = jax.random.split(k)
-            qpos = qpos0.at[:, self._ball_x].set(jax.random.uniform(kx, (n,), minval=-0.2, maxval=0.2))
-            qpos = qpos.at[:, self._ball_z].set(jax.random.uniform(kz, (n,), minval=0.2, maxval=0.5))
-            return physics.set_state(qpos=qpos)
+            qpos = qpos0.at[self._ball_x].set(jax.random.uniform(kx, minval=-0.2, maxval=0.2))
+            return qpos.at[self._ball_z].set(jax.random.uniform(kz, minval=0.2, maxval=0.5))
 
-        return physics.sample_without_contact(key, propose)
+        return physics.sample_without_contact(keys, lambda ks: physics.set_state(qpos=jax.vmap(one_world)(ks)))
 
     # dm_control's Physics helpers
     def ball_to_target(self, data):

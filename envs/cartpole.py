@@ -26,19 +26,23 @@ class _Cartpole(core.Task):
         # The XML enables energy computation, which MJX rejects and no task reads.
         return core.disable_energy(core.load_suite_model(self.suite[0]))
 
-    def initialize(self, physics, key):
-        n, nv = physics.num_worlds, self.model.nv
-        k_slider, k_poles, k_vel = jax.random.split(key, 3)
-        qpos = jnp.zeros((n, self.model.nq), jnp.float32)
-        if self.swing_up:
-            # cart near the middle, pole hanging down (extra poles, none here, near straight)
-            qpos = qpos.at[:, self._slider].set(0.01 * jax.random.normal(k_slider, (n,)))
-            qpos = qpos.at[:, self._hinge].set(np.pi + 0.01 * jax.random.normal(k_poles, (n,)))
-        else:
-            # cart anywhere near the middle, pole(s) near vertical
-            qpos = qpos.at[:, self._slider].set(jax.random.uniform(k_slider, (n,), minval=-0.1, maxval=0.1))
-            qpos = qpos.at[:, 1:].set(jax.random.uniform(k_poles, (n, nv - 1), minval=-0.034, maxval=0.034))
-        qvel = 0.01 * jax.random.normal(k_vel, (n, nv))
+    def initialize(self, physics, keys):
+        nv = self.model.nv
+
+        def one_world(key):
+            k_slider, k_poles, k_vel = jax.random.split(key, 3)
+            qpos = jnp.zeros((self.model.nq,), jnp.float32)
+            if self.swing_up:
+                # cart near the middle, pole hanging down (extra poles, none here, near straight)
+                qpos = qpos.at[self._slider].set(0.01 * jax.random.normal(k_slider))
+                qpos = qpos.at[self._hinge].set(np.pi + 0.01 * jax.random.normal(k_poles))
+            else:
+                # cart anywhere near the middle, pole(s) near vertical
+                qpos = qpos.at[self._slider].set(jax.random.uniform(k_slider, minval=-0.1, maxval=0.1))
+                qpos = qpos.at[1:].set(jax.random.uniform(k_poles, (nv - 1,), minval=-0.034, maxval=0.034))
+            return qpos, 0.01 * jax.random.normal(k_vel, (nv,))
+
+        qpos, qvel = jax.vmap(one_world)(keys)
         return physics.forward(physics.set_state(qpos=qpos, qvel=qvel))
 
     # dm_control's Physics helpers

@@ -23,12 +23,11 @@ class Run(core.Task):
         self._limited = np.flatnonzero(m.jnt_limited == 1)
         self._speed_adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "torso_subtreelinvel")]
 
-    def initialize(self, physics, key):
+    def initialize(self, physics, keys):
         lower, upper = self.model.jnt_range[self._limited].T
-        n = physics.num_worlds
-        qpos = jnp.tile(jnp.asarray(self.model.qpos0, jnp.float32), (n, 1))
-        qpos = qpos.at[:, self._limited].set(
-            jax.random.uniform(key, (n, len(self._limited)), minval=lower, maxval=upper))
+        qpos0 = jnp.asarray(self.model.qpos0, jnp.float32)
+        qpos = jax.vmap(lambda k: qpos0.at[self._limited].set(
+            jax.random.uniform(k, (len(self._limited),), minval=lower, maxval=upper)))(keys)
         d = physics.forward(physics.set_state(qpos=qpos))
         # dm_control lets the cheetah settle for 200 physics steps, then zeroes time.
         d = physics.forward(physics.step(d, 200))

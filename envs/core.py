@@ -34,7 +34,9 @@ class Task(abc.ABC):
     dm_control's control_timestep / physics timestep) and implement `initialize`,
     `observation` and `reward`. `observation` and `reward` see one world's `mjx.Data`
     (they are vmapped over worlds) after a full forward pass, as dm_control's task code
-    sees `physics` after `mj_forward`; `initialize` sees the whole batch.
+    sees `physics` after `mj_forward`; `initialize` sees the whole batch, with one key
+    per world: a world's episode start depends on its own key only, not on how many
+    worlds share its batch.
     """
 
     name: str
@@ -55,8 +57,8 @@ class Task(abc.ABC):
         return load_suite_model(self.suite[0])
 
     @abc.abstractmethod
-    def initialize(self, physics: "Physics", key: jax.Array) -> mjx.Data:
-        """Episode-start states of every world, already forwarded."""
+    def initialize(self, physics: "Physics", keys: jax.Array) -> mjx.Data:
+        """Episode-start states of every world, already forwarded. keys: [N], one per world."""
 
     @abc.abstractmethod
     def observation(self, data: mjx.Data) -> dict[str, jax.Array]:
@@ -138,10 +140,10 @@ class Physics:
         updates = {k: v for k, v in (("qpos", qpos), ("qvel", qvel), ("act", act)) if v is not None}
         return d.replace(**updates)
 
-    def randomized_joints(self, key: jax.Array) -> mjx.Data:
+    def randomized_joints(self, keys: jax.Array) -> mjx.Data:
         """Fresh data, each world's joints drawn by dm_control's
-        `randomize_limited_and_rotational_joints`, at rest (not forwarded)."""
-        keys = jax.random.split(key, self.num_worlds)
+        `randomize_limited_and_rotational_joints` from its key ([N] keys), at rest (not
+        forwarded)."""
         qpos = jax.vmap(lambda k: randomize_limited_and_rotational_joints(self.model, k))(keys)
         return self.set_state(qpos=qpos)
 
@@ -159,15 +161,16 @@ class Physics:
         counts = jnp.zeros(self.num_worlds, jnp.int32).at[impl.contact__worldid].add(active.astype(jnp.int32))
         return counts > 0
 
-    def sample_without_contact(self, key: jax.Array, propose: Callable[[jax.Array], mjx.Data],
+    def sample_without_contact(self, keys: jax.Array, propose: Callable[[jax.Array], mjx.Data],
                                max_tries: int = 100) -> mjx.Data:
         """Rejection sampling as dm_control's `while penetrating:` resets do.
 
-        `propose(key)` returns unforwarded batched data; each world keeps its first
-        contact-free proposal. After `max_tries` rounds a world keeps its last proposal
-        (dm_control would loop on; the tasks here accept within a few tries).
+        `propose(keys)` returns unforwarded batched data from [N] keys; each world keeps
+        its first contact-free proposal, drawn from its own key's stream. After
+        `max_tries` rounds a world keeps its last proposal (dm_control would loop on; the
+        tasks here accept within a few tries).
         """
-        key, sub = jax.random.split(key)
+        keys, sub = split_per_world(keys)
         first = self.forward(propose(sub))
 
         def cond(carry):
@@ -176,14 +179,14 @@ class Physics:
 
         def body(carry):
             d, ok, k, i = carry
-            k, sub = jax.random.split(k)
+            k, sub = split_per_world(k)
             cand = self.forward(propose(sub))
             take = ~ok
             d = select_worlds(take, cand, d)
             ok = ok | ~self.in_contact(cand)
             return self.forward(d), ok, k, i + 1
 
-        d, _, _, _ = jax.lax.while_loop(cond, body, (first, ~self.in_contact(first), key, 0))
+        d, _, _, _ = jax.lax.while_loop(cond, body, (first, ~self.in_contact(first), keys, 0))
         return d
 
 
@@ -201,7 +204,7 @@ class EnvState:
     last_frame: jax.Array  # [N, 84, 84, 3] frame the step just taken ended in (before any reset)
     step_count: jax.Array  # [N] steps taken in the current episode
     nan_count: jax.Array  # [N] physics NaNs hit so far
-    key: jax.Array
+    key: jax.Array  # [N] each world's key: its episode starts come from it alone
 
 
 class Env:
@@ -220,11 +223,17 @@ class Env:
 
     With `render=False` no render context is made and `pixels`/`last_frame` are empty
     (for state-based agents and experts).
+
+    `devices`: the env is one shard of a `shard_map` over mesh axis `axis_name` of these
+    JAX devices, each running `num_worlds` worlds of its own. A Warp render context's
+    buffers belong to one device, so each device renders with a context of its own
+    (picked by its index on the axis): on a CPU, all XLA host devices are Warp's one CPU
+    device and would otherwise overwrite each other's frames.
     """
 
     def __init__(self, task: Task, num_worlds: int, render: bool = True,
                  frame_size: int = FRAME_SIZE, frame_stack: int = FRAME_STACK,
-                 episode_steps: int = EPISODE_STEPS):
+                 episode_steps: int = EPISODE_STEPS, devices=None, axis_name: str = "lanes"):
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}.")
         self.task = task
@@ -240,13 +249,15 @@ class Env:
         self._acc_sensors = jnp.asarray(acceleration_sensor_mask(model))
         self.observation_size = int(jax.eval_shape(
             lambda: self._observe(self.physics.blank())).shape[-1])
-        self.render_context = None
+        self.axis_name = axis_name
+        self.render_contexts = []  # one per device
         if render:
             has_skybox = any(model.tex_type[i] == mujoco.mjtTexture.mjTEXTURE_SKYBOX for i in range(model.ntex))
-            self.render_context = mjx.create_render_context(
-                mjm=model, nworld=num_worlds, cam_res=(frame_size, frame_size), render_rgb=True,
-                render_depth=False, use_textures=True, use_shadows=False, cam_active=[task.camera],
-                render_skybox=has_skybox)
+            for device in devices or [None]:
+                self.render_contexts.append(mjx.create_render_context(
+                    mjm=model, nworld=num_worlds, devices=[_warp_device(device)], cam_res=(frame_size, frame_size),
+                    render_rgb=True, render_depth=False, use_textures=True, use_shadows=False,
+                    cam_active=[task.camera], render_skybox=has_skybox))
 
     @property
     def name(self) -> str:
@@ -257,10 +268,17 @@ class Env:
 
     def render(self, d: mjx.Data) -> tuple[jax.Array, mjx.Data]:
         """[N, H, W, 3] uint8 frames from the task's camera, and the data to keep."""
-        n, s = self.num_worlds, self.frame_size
-        if self.render_context is None:
+        n = self.num_worlds
+        if not self.render_contexts:
             return jnp.zeros((n, 0, 0, 3), jnp.uint8), d
-        rc = self.render_context.pytree()
+        if len(self.render_contexts) == 1:
+            return self._render_with(self.render_contexts[0], d)
+        branches = [functools.partial(self._render_with, rc) for rc in self.render_contexts]
+        return jax.lax.switch(jax.lax.axis_index(self.axis_name), branches, d)
+
+    def _render_with(self, render_context, d: mjx.Data) -> tuple[jax.Array, mjx.Data]:
+        n, s = self.num_worlds, self.frame_size
+        rc = render_context.pytree()
         d = mjx.refit_bvh(self.physics.mx, d, rc)
         packed, _, d = mjx.render(self.physics.mx, d, rc)
         packed = packed[:, : s * s]  # one active camera: its pixels come first
@@ -273,11 +291,15 @@ class Env:
 
     @functools.partial(jax.jit, static_argnums=0)
     def reset(self, key: jax.Array) -> EnvState:
-        key, sub = jax.random.split(key)
+        """Fresh episodes. key: one key (split into one per world) or [N] per-world keys."""
+        n = self.num_worlds
+        keys = jax.random.split(key, n) if key.ndim == 0 else key
+        if keys.shape != (n,):
+            raise ValueError(f"Env.reset: need one key or {n} per-world keys, got shape {key.shape}.")
+        key, sub = split_per_world(keys)
         d = self.task.initialize(self.physics, sub)
         frame, d = self.render(d)
         obs = self._observe(d)
-        n = self.num_worlds
         return EnvState(
             data=d, obs=obs, pixels=self._repeat(frame), reward=jnp.zeros(n, jnp.float32),
             done=jnp.zeros(n, bool), nan=jnp.zeros(n, bool), last_obs=obs, last_frame=frame,
@@ -313,16 +335,29 @@ class Env:
         return jax.lax.cond(jnp.any(done), self._reset_done, lambda s: s, stepped)
 
     def _reset_done(self, s: EnvState) -> EnvState:
-        key, sub = jax.random.split(s.key)
+        key, sub = split_per_world(s.key)
         fresh = self.task.initialize(self.physics, sub)
         d = select_worlds(s.done, fresh, s.data)
         frame, d = self.render(d)
         w = s.done[:, None]
         return s.replace(
-            data=d, key=key,
+            data=d, key=jnp.where(s.done, key, s.key),  # only the worlds that reset draw
             obs=jnp.where(w, self._observe(d), s.obs),
             pixels=jnp.where(w[..., None, None], self._repeat(frame), s.pixels),
             step_count=jnp.where(s.done, 0, s.step_count))
+
+
+def _warp_device(device) -> str | None:
+    """The Warp device of a JAX device (None: Warp's default)."""
+    if device is None or device.platform == "cpu":
+        return None
+    return f"cuda:{device.id}"  # on one host, JAX's and Warp's CUDA ordinals agree
+
+
+def split_per_world(keys: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """[N] keys -> ([N] next keys, [N] subkeys): each world's stream on its own."""
+    pairs = jax.vmap(jax.random.split)(keys)
+    return pairs[:, 0], pairs[:, 1]
 
 
 def randomize_limited_and_rotational_joints(model: mujoco.MjModel, key: jax.Array,

@@ -45,10 +45,10 @@ class Spin(core.Task):
         m.dof_damping[m.jnt_dofadr[hinge]] = 0.03
         return m
 
-    def initialize(self, physics, key):
+    def initialize(self, physics, keys):
         # dm_control's _set_random_joint_angles: randomize limited and rotational joints
         # until the finger touches nothing; everything starts at rest.
-        return physics.sample_without_contact(key, physics.randomized_joints)
+        return physics.sample_without_contact(keys, physics.randomized_joints)
 
     # dm_control's Physics helpers
     def touch(self, data):

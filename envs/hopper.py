@@ -34,10 +34,10 @@ class Hopper(core.Task):
         self._speed_adr = sensor_adr("torso_subtreelinvel")
         self._touch_adr = jnp.array([sensor_adr("touch_toe"), sensor_adr("touch_heel")])
 
-    def initialize(self, physics, key):
+    def initialize(self, physics, keys):
         # dm_control: randomize_limited_and_rotational_joints, then forward; no settling
         # and no penetration check.
-        return physics.forward(physics.randomized_joints(key))
+        return physics.forward(physics.randomized_joints(keys))
 
     # dm_control's hopper `Physics` helpers, on one world's data.
     def height(self, data):

@@ -47,10 +47,10 @@ class _Humanoid(core.Task):
         sensor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "torso_subtreelinvel")
         self._com_vel_adr = int(m.sensor_adr[sensor])
 
-    def initialize(self, physics, key):
+    def initialize(self, physics, keys):
         # dm_control resamples a random configuration until it is contact-free
         # (`while penetrating:` with `physics.data.ncon > 0`); qvel stays zero.
-        return physics.sample_without_contact(key, physics.randomized_joints)
+        return physics.sample_without_contact(keys, physics.randomized_joints)
 
     # dm_control's humanoid Physics helpers.
     def torso_upright(self, data):

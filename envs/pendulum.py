@@ -29,11 +29,11 @@ class SwingUp(core.Task):
         # The XML enables energy computation, which MJX rejects and no task reads.
         return core.disable_energy(core.load_suite_model(self.suite[0]))
 
-    def initialize(self, physics, key):
+    def initialize(self, physics, keys):
         # pole at a uniformly random angle in [-pi, pi), at rest
-        n = physics.num_worlds
-        qpos = jnp.tile(jnp.asarray(self.model.qpos0, jnp.float32), (n, 1))
-        qpos = qpos.at[:, self._hinge].set(jax.random.uniform(key, (n,), minval=-np.pi, maxval=np.pi))
+        qpos0 = jnp.asarray(self.model.qpos0, jnp.float32)
+        qpos = jax.vmap(lambda k: qpos0.at[self._hinge].set(
+            jax.random.uniform(k, minval=-np.pi, maxval=np.pi)))(keys)
         return physics.forward(physics.set_state(qpos=qpos))
 
     # dm_control's Physics helpers

@@ -91,11 +91,10 @@ class Move(core.Task):
 
     # -- reset -------------------------------------------------------------------------
 
-    def initialize(self, physics, key):
+    def initialize(self, physics, keys):
         # dm_control: a uniformly random orientation (normalised randn(4)), the body
         # at x = y = 0, raised from z = 0 in 1 cm steps until it makes no contact.
-        n = physics.num_worlds
-        quat = jax.random.normal(key, (n, 4))
+        quat = jax.vmap(lambda k: jax.random.normal(k, (4,)))(keys)
         quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
         return find_non_contacting_height(physics, quat, self._root_qpos)
 

@@ -32,10 +32,10 @@ class PlanarWalker(core.Task):
         self._subtreelinvel_adr = m.sensor_adr[
             mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "torso_subtreelinvel")]
 
-    def initialize(self, physics, key):
+    def initialize(self, physics, keys):
         # dm_control: randomize_limited_and_rotational_joints, then forward; no settling
         # and no penetration check.
-        return physics.forward(physics.randomized_joints(key))
+        return physics.forward(physics.randomized_joints(keys))
 
     # dm_control's walker `Physics` helpers, on one world's data.
     def torso_upright(self, data):

@@ -88,7 +88,9 @@ def restore(path: str, like: Any) -> Any:
             raise ValueError(f"checkpoint {path}: an array is {got.dtype}{tuple(got.shape)}, this run "
                              f"expects {want.dtype}{tuple(want.shape)}; resume with the run's own config.")
         got = jnp.asarray(got)
-        out.append(jax.random.wrap_key_data(got, impl=jax.random.key_impl(ref)) if _is_key(ref) else got)
+        got = jax.random.wrap_key_data(got, impl=jax.random.key_impl(ref)) if _is_key(ref) else got
+        # Back where the run keeps it (split over the devices of a sharded run).
+        out.append(jax.device_put(got, ref.sharding) if isinstance(ref, jax.Array) else got)
     return jax.tree_util.tree_unflatten(treedef, out)
 
 

@@ -64,7 +64,7 @@ def ensure_expert_data(config: Config, path: str, progress: Callable[[str], None
     progress(f"rendering {e} expert episodes of {t} steps at {config.frame_size}x{config.frame_size} "
              f"from the shipped expert {source} into {path} (once; later runs reuse it)")
     data = rollout(task, saved_policy(source, task), e, jax.random.key(0), t, config.frame_size,
-                   policy_name=f"shipped expert {source.name}")
+                   policy_name=f"shipped expert {source.name}", progress=progress)
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     save_expert_data(path, data)
     progress(f"wrote {path}: expert return {data.returns.mean():.1f} +- {data.returns.std():.1f}")
@@ -105,7 +105,8 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
     task = cfg.task_name
     progress(f"{task}: best policy {path} (training eval {policy.meta['eval_return']:.1f} at frame "
              f"{policy.meta['frames']:,}); measuring {episodes} episodes")
-    returns = episode_returns(task, saved_policy(path, task), episodes, jax.random.key(12345), cfg.episode_steps)
+    returns = episode_returns(task, saved_policy(path, task), episodes, jax.random.key(12345), cfg.episode_steps,
+                              progress=progress)
     out = out or str(shipped_policy_path(task))
     if os.path.exists(out) and not force:
         old = load_policy(out).meta.get("expert_return_mean", -np.inf)

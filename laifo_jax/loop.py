@@ -12,6 +12,13 @@ frames (action repeat 1). After `seed_frames` frames the lane does one update pe
 update_every // W env steps. Python only runs between chunks (`Trainer.train_chunk`, a
 `lax.scan` over env steps) for evaluation and logging: see `train`.
 
+Several devices (`Trainer(..., num_devices=D)`): the lane axis is split over a `Mesh` of
+D local devices and each jitted piece runs under `shard_map`, so each device holds K/D
+lanes' agents and replay buffers and steps and renders its own K/D*W worlds; the
+expert buffer is replicated. A lane's randomness (parameters, env episodes, sampling)
+comes from its own key, so a lane's run does not depend on which device, or which
+other lanes, it shares (tests/test_sharding.py). With D = 1 nothing is sharded.
+
     trainer = Trainer(config, num_lanes=2)
     ts = trainer.init(key, lane_hparams)
     ts, log = trainer.train_chunk(ts, expert, num_steps)   # jitted, ts donated
@@ -23,6 +30,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import datetime
+import functools
 import io
 import itertools
 import json
@@ -38,15 +46,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 import envs
 from envs.core import EnvState
 from laifo_jax import agent as agent_lib
 from laifo_jax import replay as replay_lib
+from laifo_jax import video
 from laifo_jax.agent import SWEEPABLE, AgentState
 from laifo_jax.atomic import write_text_atomic
 from laifo_jax.config import NEEDS_EXPERT_ACTIONS, Config
-from laifo_jax.provenance import code_version, device_description
+from laifo_jax.provenance import code_version, device_description, package_versions
 from laifo_jax.replay import ExpertBuffer, ReplayBuffer
 
 
@@ -54,7 +65,8 @@ from laifo_jax.replay import ExpertBuffer, ReplayBuffer
 class TrainState:
     agent: AgentState  # leaves [K, ...]
     replay: ReplayBuffer  # leaves [K, W, T, ...]
-    env: EnvState  # K*W worlds, lane-major (world k*W + w belongs to lane k)
+    env: EnvState  # K*W worlds, lane-major (world k*W + w belongs to lane k); on D devices,
+    # leaves [D, ...] of each device's K/D*W worlds (a Warp batch is not split by slicing)
     episode_return: jax.Array  # [K*W] return of each world's running episode so far
     frame: jax.Array  # () int32 frames per lane so far (all lanes in lockstep)
     key: jax.Array  # [K] one key per lane
@@ -115,12 +127,32 @@ def _updates_schedule(config: Config) -> tuple[int, int]:
     return (w // ue, 1) if w % ue == 0 else (1, ue // w)
 
 
-class Trainer:
-    """The jitted pieces of a run of `config` with `num_lanes` lanes (see module doc)."""
+def default_num_devices(num_lanes: int) -> int:
+    """The most local devices that split `num_lanes` lanes evenly."""
+    n = len(jax.local_devices())
+    return max(d for d in range(1, n + 1) if num_lanes % d == 0)
 
-    def __init__(self, config: Config, num_lanes: int):
+
+# Where each part of the state lives on a mesh of devices: the lane axis is split.
+_LANES = P("lanes")
+_STATE_SPEC = TrainState(agent=_LANES, replay=_LANES, env=_LANES, episode_return=_LANES, frame=P(), key=_LANES)
+_LOG_SPEC = StepLog(metrics=P(None, "lanes"), updated=P(), episode_return=P(None, "lanes"),
+                    episode_done=P(None, "lanes"))
+
+
+class Trainer:
+    """The jitted pieces of a run of `config` with `num_lanes` lanes on `num_devices`
+    local devices (see module doc)."""
+
+    def __init__(self, config: Config, num_lanes: int, num_devices: int = 1):
         if config.task_name not in envs.TASKS:
             raise ValueError(f"Unknown task {config.task_name!r}. Valid tasks: {', '.join(sorted(envs.TASKS))}.")
+        available = jax.local_devices()
+        if not 1 <= num_devices <= len(available):
+            raise ValueError(f"num_devices={num_devices}, but JAX sees {len(available)} local device(s): {available}.")
+        if num_lanes % num_devices:
+            raise ValueError(f"{num_lanes} lanes cannot be split evenly over {num_devices} devices; run a "
+                             f"multiple of {num_devices} lanes (--num-seeds x swept values) or fewer devices.")
         w = config.num_worlds
         if config.seed_frames < w * (config.n_step + 1):
             raise ValueError(
@@ -128,11 +160,16 @@ class Trainer:
                 f"transitions from {w} worlds; use seed_frames >= {w * (config.n_step + 1)}.")
         self.config = config
         self.num_lanes = num_lanes
+        self.num_devices = num_devices
+        self.local_lanes = num_lanes // num_devices  # lanes on each device
+        self.mesh = Mesh(np.array(available[:num_devices]), ("lanes",)) if num_devices > 1 else None
         self.pixels = config.observation == "pixels"
+        on_mesh = dict(devices=list(self.mesh.devices), axis_name="lanes") if self.mesh is not None else {}
         make = lambda n: envs.make(config.task_name, n, render=self.pixels, frame_size=config.frame_size,
-                                   frame_stack=config.frame_stack, episode_steps=config.episode_steps)
-        self.env = make(num_lanes * w)
-        self.eval_env = make(num_lanes * config.num_eval_episodes)
+                                   frame_stack=config.frame_stack, episode_steps=config.episode_steps, **on_mesh)
+        # Each device steps and renders only its own lanes' worlds.
+        self.env = make(self.local_lanes * w)
+        self.eval_env = make(self.local_lanes * config.num_eval_episodes)
         if self.pixels and self.env.task.camera != config.camera:
             raise ValueError(f"Config.camera={config.camera} but task {config.task_name} renders camera "
                              f"{self.env.task.camera}; use Config.for_task({config.task_name!r}).")
@@ -140,15 +177,41 @@ class Trainer:
         self.obs_shape = config.obs_shape if self.pixels else (self.env.observation_size,)
         self.updates_per_step, self.update_period = _updates_schedule(config)
         self._init_agent = jax.jit(self._init_agent_fn)
-        self._init_rest = jax.jit(self._init_rest_fn)
         self._metric_names = None
-        self.train_chunk = jax.jit(self._train_chunk, static_argnums=2, donate_argnums=0)
-        self.evaluate = jax.jit(self._evaluate)
+        self._init_rest = jax.jit(self._on_devices(self._init_rest_fn, (_LANES, _LANES, _LANES), _STATE_SPEC))
+        self.train_chunk = jax.jit(self._on_devices(self._train_chunk, (_STATE_SPEC, P()), (_STATE_SPEC, _LOG_SPEC),
+                                                    static=1), static_argnums=2, donate_argnums=0)
+        self.evaluate = jax.jit(self._on_devices(self._evaluate, (_LANES, P()), _LANES))
+        self.evaluate_recording = jax.jit(self._on_devices(
+            functools.partial(self._evaluate, record=True), (_LANES, P()), (_LANES, _LANES)))
+
+    def _on_devices(self, fn, in_specs, out_specs, static: int = 0):
+        """`fn` as it runs on the mesh: each device sees its lanes (shard_map); the env
+        state's [D] device axis is dropped inside. On one device, `fn` itself. `static`:
+        trailing arguments passed through unsharded (python values)."""
+        if self.mesh is None:
+            return fn
+        squeeze = lambda x: jax.tree_util.tree_map(lambda a: a[0], x)
+        expand = lambda x: jax.tree_util.tree_map(lambda a: a[None], x)
+        local = lambda t: t.replace(env=squeeze(t.env)) if isinstance(t, TrainState) else t
+        stacked = lambda t: t.replace(env=expand(t.env)) if isinstance(t, TrainState) else t
+
+        def wrapped(*args):
+            dynamic, fixed = args[:len(args) - static], args[len(args) - static:]
+
+            def body(*dyn):
+                out = fn(*map(local, dyn), *fixed)
+                return tuple(map(stacked, out)) if isinstance(out, tuple) else stacked(out)
+
+            return jax.shard_map(body, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs,
+                                 check_vma=False)(*dynamic)
+
+        return wrapped
 
     # -- per-lane helpers -------------------------------------------------------------
 
     def _per_lane(self, x):
-        return x.reshape(self.num_lanes, -1, *x.shape[1:])
+        return x.reshape(self.local_lanes, -1, *x.shape[1:])
 
     def _flat(self, x):
         return x.reshape(-1, *x.shape[2:])
@@ -164,22 +227,23 @@ class Trainer:
     # -- init -------------------------------------------------------------------------
 
     def replay_bytes(self) -> int:
-        """Device bytes of the K lanes' replay buffers (frames or states, actions, rewards, flags)."""
+        """Bytes of one device's replay buffers, its K/D lanes' (frames or states, actions,
+        rewards, flags)."""
         cfg = self.config
         frame = cfg.frame_size * cfg.frame_size * 3 if self.pixels else 4 * self.obs_shape[0]
-        return self.num_lanes * cfg.replay_capacity * (frame + 4 * self.action_dim + 4 + 1)
+        return self.local_lanes * cfg.replay_capacity * (frame + 4 * self.action_dim + 4 + 1)
 
     def check_memory(self) -> None:
         """Refuse, before allocating, replay buffers that cannot fit the device (MemoryError)."""
         need, have = self.replay_bytes(), device_memory_bytes()
         if have is None or need <= 0.9 * have:
             return
-        cfg, k = self.config, self.num_lanes
+        cfg, k = self.config, self.local_lanes
         fits = int(0.8 * have * cfg.replay_capacity / need)
         raise MemoryError(
-            f"the replay buffers need {need / 1e9:.1f} GB ({k} lane(s) x {cfg.replay_capacity:,} slots) but "
-            f"{jax.devices()[0].device_kind} has {have / 1e9:.1f} GB; lower --replay-capacity (to about "
-            f"{fits:,} with {k} lane(s)) or run fewer lanes (--num-seeds, --sweep).")
+            f"the replay buffers need {need / 1e9:.1f} GB per device ({k} lane(s) x {cfg.replay_capacity:,} "
+            f"slots) but {jax.devices()[0].device_kind} has {have / 1e9:.1f} GB; lower --replay-capacity (to "
+            f"about {fits:,} with {k} lane(s) per device) or run fewer lanes (--num-seeds, --sweep).")
 
     def init(self, key: jax.Array, lane_hparams: Optional[dict] = None) -> TrainState:
         """Fresh state. key: [K] lane keys; lane_hparams: name -> [K] values of SWEEPABLE."""
@@ -194,16 +258,16 @@ class Trainer:
         agents = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *agents)
         for name, values in (lane_hparams or {}).items():
             agents = agents.replace(hparams={**agents.hparams, name: jnp.asarray(values, jnp.float32)})
-        # Every lane's env worlds get their own randomness: the env key folds in all lanes.
-        return self._init_rest(agents, split[:, 0], jax.random.fold_in(split[0, 2], k))
+        return self._init_rest(agents, split[:, 0], split[:, 2])
 
     def _init_agent_fn(self, key):
         cfg = self.config
         return agent_lib.init(cfg, key, self.obs_shape, self.action_dim)
 
     def _init_rest_fn(self, agents, lane_key, env_key):
-        cfg, k = self.config, self.num_lanes
-        env_state = self.env.reset(env_key)
+        cfg, k = self.config, self.local_lanes
+        # A lane's worlds draw their episodes from the lane's env key alone.
+        env_state = self.env.reset(self._flat(jax.vmap(lambda kk: jax.random.split(kk, cfg.num_worlds))(env_key)))
         shape = None if self.pixels else self.obs_shape
         buf = jax.vmap(lambda _: replay_lib.from_config(cfg, cfg.num_worlds, self.action_dim, shape))(jnp.arange(k))
         buf = jax.vmap(replay_lib.add_reset)(buf, self._per_lane(self._newest(env_state)))
@@ -268,21 +332,29 @@ class Trainer:
 
     # -- evaluation -------------------------------------------------------------------
 
-    def _evaluate(self, agents: AgentState, key: jax.Array) -> jax.Array:
-        """[K, num_eval_episodes] returns of full episodes with the mean action."""
-        cfg, k = self.config, self.num_lanes
-        state = self.eval_env.reset(key)
+    def _evaluate(self, agents: AgentState, key: jax.Array, record: bool = False):
+        """[K, num_eval_episodes] returns of full episodes with the mean action; every lane
+        plays the same episodes (the same initial states). `record`: also the frames of each
+        lane's first `video.EPISODES_PER_VIDEO` episodes, [K, V, episode_steps + 1, H, W, 3]."""
+        cfg, k = self.config, self.local_lanes
+        v = min(video.EPISODES_PER_VIDEO, cfg.num_eval_episodes)
+        state = self.eval_env.reset(jnp.tile(jax.random.split(key, cfg.num_eval_episodes), k))
+        shown = lambda frames: self._per_lane(frames)[:, :v]  # [K, V, H, W, 3]
 
         def body(carry, _):
             s, ret = carry
             act = jax.vmap(lambda a, o: agent_lib.act(a, o, jax.random.key(0), 0, eval_mode=True))
             action = act(agents, self._per_lane(self._agent_obs(s)))
             s = self.eval_env.step(s, self._flat(action))
-            return (s, ret + s.reward), None
+            return (s, ret + s.reward), (shown(s.last_frame) if record else None)
 
-        (_, ret), _ = jax.lax.scan(body, (state, jnp.zeros((k * cfg.num_eval_episodes,))), None,
-                                   length=cfg.episode_steps)
-        return ret.reshape(k, cfg.num_eval_episodes)
+        (_, ret), frames = jax.lax.scan(body, (state, jnp.zeros((k * cfg.num_eval_episodes,))), None,
+                                        length=cfg.episode_steps)
+        ret = ret.reshape(k, cfg.num_eval_episodes)
+        if not record:
+            return ret
+        frames = jnp.concatenate([shown(state.pixels[..., -3:])[None], frames])  # [T+1, K, V, ...]
+        return ret, jnp.moveaxis(frames, 0, 2)
 
 
 # ---------------------------------------------------------------------------------------
@@ -307,21 +379,27 @@ def _summarise(log: StepLog) -> dict:
 
 
 class RunLog:
-    """`metrics.csv` (one row per lane per evaluation), `config.json` and `command.txt`.
+    """`metrics.csv` (one row per lane per evaluation), TensorBoard events (`tensorboard/laneK/`,
+    one run per lane, so lanes overlay in one chart), `config.json` (config, lanes, command,
+    device, code and package versions) and `command.txt`.
 
     Rows are appended and flushed as they come, so a killed run keeps every row written.
-    `resume=True` reopens the run in `out_dir` (its config.json is kept); `keep_until(frame)`
+    `run_options`: how train.py runs it (devices, checkpoint and video intervals), which
+    `--resume` reuses. `resume=True` reopens the run in `out_dir` (its config.json is kept); `keep_until(frame)`
     then drops the rows after the checkpoint it goes on from, which the resumed run writes
-    again.
+    again (TensorBoard is told to purge its events after that frame too).
     """
 
     def __init__(self, out_dir: str, config: Config, lane_info: list[dict], command: str,
-                 overwrite: bool = False, expert_path: Optional[str] = None, resume: bool = False):
+                 overwrite: bool = False, expert_path: Optional[str] = None, resume: bool = False,
+                 run_options: Optional[dict] = None):
         self.out_dir = out_dir
         self.path = os.path.join(out_dir, "metrics.csv")
         self.lane_info = lane_info
         self.command = command
         self._writer = None
+        self._boards = None  # one tensorboardX SummaryWriter per lane, opened at the first row
+        self._purge_step = None
         if resume:
             self._file = open(self.path, "a", newline="")
             return
@@ -332,7 +410,8 @@ class RunLog:
                 "pass --resume to go on with it or --overwrite to replace it.")
         write_text_atomic(os.path.join(out_dir, "config.json"), json.dumps(
             {"config": dataclasses.asdict(config), "lanes": lane_info, "command": command,
-             "expert": expert_path, "device": device_description(), "code_version": code_version(),
+             "expert": expert_path, "device": device_description(), "run_options": run_options or {},
+             "code_version": code_version(), "packages": package_versions(),
              "started": datetime.datetime.now().isoformat(timespec="seconds")}, indent=2) + "\n")
         write_text_atomic(os.path.join(out_dir, "command.txt"), command + "\n")
         self._file = open(self.path, "w", newline="")
@@ -353,6 +432,7 @@ class RunLog:
         write_text_atomic(self.path, head + body.getvalue())
         with open(os.path.join(self.out_dir, "command.txt"), "a") as f:
             f.write(f"# resumed from frame {frame}: {self.command}\n")
+        self._purge_step = frame + 1
         self._file = open(self.path, "a", newline="")
         self._writer = csv.DictWriter(self._file, fieldnames=fields, restval="")
 
@@ -370,10 +450,26 @@ class RunLog:
                    "elapsed_s": round(elapsed, 3), "frames_per_s": round(fps, 2)}
             row.update({name: np.asarray(v[lane]).item() for name, v in summary.items()})
             self._writer.writerow(row)
+            self._board(lane, row, frame)
         self._file.flush()
+
+    def _board(self, lane: int, row: dict, frame: int):
+        if self._boards is None:
+            from tensorboardX import SummaryWriter
+
+            self._boards = [SummaryWriter(os.path.join(self.out_dir, "tensorboard", f"lane{k}"),
+                                          purge_step=self._purge_step, flush_secs=30)
+                            for k in range(len(self.lane_info))]
+        board = self._boards[lane]
+        for name, value in row.items():
+            if name not in ("frame", "lane", *self.lane_info[lane]) and np.isfinite(value):
+                board.add_scalar(name, value, frame)
+        board.flush()
 
     def close(self):
         self._file.close()
+        for board in self._boards or []:
+            board.close()
 
 
 def _duration(seconds: float) -> str:
@@ -406,11 +502,15 @@ class _StopRequests:
             signal.signal(sig, handler)
 
 
+class RunComplete(Exception):
+    """`train(resume=True)` on a run whose newest checkpoint is its last frame."""
+
+
 def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[dict],
           log: Optional[RunLog] = None, progress: Callable[[str], None] = None,
           on_eval: Optional[Callable[[AgentState, int, np.ndarray], None]] = None,
           trainer: Optional[Trainer] = None, run_dir: Optional[str] = None,
-          checkpoint_every: int = 0, resume: bool = False):
+          checkpoint_every: int = 0, resume: bool = False, video_every: int = 0):
     """Train all lanes for `config.num_train_frames` frames each; evaluate every
     `eval_every_frames` (and at frame 0). `on_eval(agents, frame, returns [K, E])` runs after
     each evaluation (train.py saves the policies there, so a run cut short keeps them).
@@ -420,6 +520,11 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
     multiple of `checkpoint_every` frames (0: never) and when SIGINT or SIGTERM asks the
     run to stop, which it then does after that checkpoint. `resume`: go on from the newest
     checkpoint in `run_dir`, exactly as the run would have gone on.
+
+    Videos (laifo_jax/video.py, pixel runs with a `run_dir`): the evaluations at every
+    multiple of `video_every` frames and the last one are recorded to RUN_DIR/videos/, each
+    lane's episodes beside the expert's (0: no videos). Recording does not change the
+    evaluation: same episodes, same returns.
     Returns (final TrainState, list of eval dicts, stopped: bool).
     """
     from laifo_jax import checkpoint
@@ -447,11 +552,20 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
             raise FileNotFoundError(f"no checkpoint to resume from in {checkpoint.directory(run_dir)!r}; "
                                     "start the run afresh (without --resume).")
         last_checkpoint, state = restored
+        if last_checkpoint // w >= total_steps:
+            raise RunComplete(f"the run in {run_dir!r} is complete (its newest checkpoint is at frame "
+                              f"{last_checkpoint:,} of {cfg.num_train_frames:,}); there is nothing to resume.")
         ts, eval_key, elapsed_before = state["train"], state["eval_key"], float(state["elapsed_s"])
         steps, evaluate_now = last_checkpoint // w, False  # that frame's evaluation is logged
         if log is not None:
             log.keep_until(last_checkpoint)
         progress(f"resumed from the checkpoint at frame {last_checkpoint:,}")
+
+    videos = run_dir is not None and trainer.pixels and video_every > 0
+    expert_clips = None if expert is None or expert.frame_ndim != 3 else np.asarray(
+        expert.frames[:video.EPISODES_PER_VIDEO])
+    if videos and expert_clips is not None:
+        video.write_expert_video(run_dir, expert_clips)
 
     def save(frame, elapsed):
         checkpoint.save(run_dir, frame, {"train": ts, "eval_key": eval_key,
@@ -464,7 +578,12 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
             frame = steps * w
             if evaluate_now:
                 eval_key, sub = jax.random.split(eval_key)
-                returns = np.asarray(trainer.evaluate(ts.agent, sub))
+                if videos and (frame % video_every == 0 or steps >= total_steps):
+                    returns, clips = trainer.evaluate_recording(ts.agent, sub)
+                    video.write_eval_videos(run_dir, frame, clips, None if expert_clips is None else expert_clips[0])
+                else:
+                    returns = trainer.evaluate(ts.agent, sub)
+                returns = np.asarray(returns)
                 elapsed = elapsed_before + time.perf_counter() - start
                 fps = frames_timed / time_timed if time_timed else float("nan")
                 if log is not None:

@@ -37,4 +37,22 @@ def device_description() -> str:
             cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
     except OSError:
         pass
-    return f"CPU: {cpu}, {jax.local_device_count()} JAX device, {len(os.sched_getaffinity(0))} cores"
+    return f"CPU: {cpu}, {jax.local_device_count()} JAX device(s), {len(os.sched_getaffinity(0))} cores"
+
+
+# What a run's numbers depend on; recorded in every run's config.json.
+_PACKAGES = ("jax", "jaxlib", "flax", "optax", "orbax-checkpoint", "chex", "mujoco", "mujoco-mjx", "warp-lang",
+             "dm-control", "brax", "numpy")
+
+
+def package_versions() -> dict:
+    """{package: version} of the installed packages a run depends on, plus Python's."""
+    from importlib import metadata
+
+    out = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out

@@ -9,7 +9,9 @@ marked `policy="random"`: a stand-in to exercise the pipeline, not an expert.
 from __future__ import annotations
 
 import argparse
-from typing import Callable
+import sys
+import time
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +23,7 @@ from laifo_jax.provenance import code_version
 
 # policy(state_obs [N, S], pixels [N, H, W, 3*stack], key) -> actions [N, A] in [-1, 1]
 Policy = Callable[[jax.Array, jax.Array, jax.Array], jax.Array]
+Progress = Callable[[str], None]
 
 
 def random_policy(action_size: int) -> Policy:
@@ -36,45 +39,60 @@ def saved_policy(path, task: str) -> Policy:
     return lambda obs, pixels, key: policy(obs if on_states else pixels)
 
 
-def _run(env, policy: Policy, key: jax.Array, episode_steps: int):
-    """One episode per world: (reset state, per-step (frame, action, reward, state)), time-major."""
+CHUNK_STEPS = 100  # env steps per jitted call: a progress line after each
+
+
+def _run(env, policy: Policy, key: jax.Array, episode_steps: int, record, progress: Optional[Progress],
+         label: str):
+    """One episode per world: (reset state, `record(state, action)` of every step stacked
+    time-major, on the host). Runs in jitted chunks of CHUNK_STEPS steps, reporting each."""
     k_reset, k_act = jax.random.split(key)
     s0 = env.reset(k_reset)
+    step_keys = jax.random.split(k_act, episode_steps)
 
-    def body(s, k):
-        action = policy(s.obs, s.pixels, k)
-        s = env.step(s, action)
-        return s, (s.last_frame, action, s.reward, s.last_obs)
+    @jax.jit
+    def advance(s, keys):
+        def body(s, k):
+            action = policy(s.obs, s.pixels, k)
+            s = env.step(s, action)
+            return s, record(s, action)
 
-    _, steps = jax.lax.scan(body, s0, jax.random.split(k_act, episode_steps))
-    return s0, steps
+        return jax.lax.scan(body, s, keys)
+
+    s, chunks, start = s0, [], time.perf_counter()
+    for t in range(0, episode_steps, CHUNK_STEPS):
+        s, out = advance(s, step_keys[t:t + CHUNK_STEPS])
+        chunks.append(jax.device_get(out))
+        if progress is not None:
+            done, elapsed = min(t + CHUNK_STEPS, episode_steps), time.perf_counter() - start
+            rate = done * env.num_worlds / elapsed
+            progress(f"{label}: step {done:,}/{episode_steps:,} of {env.num_worlds} episodes, "
+                     f"{rate:,.0f} frames/s, ETA {(episode_steps - done) * env.num_worlds / rate:.0f} s")
+    return s0, jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *chunks)
 
 
 def rollout(task: str, policy: Policy, num_episodes: int, key: jax.Array, episode_steps: int = 1000,
-            frame_size: int = 84, policy_name: str = "unknown") -> ExpertData:
-    """`num_episodes` episodes of `policy`: frames, actions, rewards and states."""
+            frame_size: int = 84, policy_name: str = "unknown", progress: Optional[Progress] = None) -> ExpertData:
+    """`num_episodes` episodes of `policy`: frames, actions, rewards and states.
+    `progress(line)`: called after every CHUNK_STEPS steps (default: silent)."""
     env = envs.make(task, num_episodes, frame_size=frame_size, episode_steps=episode_steps)
-
-    @jax.jit
-    def run(key):
-        s0, (frames, actions, rewards, states) = _run(env, policy, key, episode_steps)
-        frames = jnp.concatenate([s0.pixels[None, ..., -3:], frames], axis=0)
-        states = jnp.concatenate([s0.obs[None], states], axis=0)
-        return [jnp.swapaxes(x, 0, 1) for x in (frames, actions, rewards, states)]
-
-    frames, actions, rewards, states = jax.device_get(run(key))
-    return ExpertData(frames=np.asarray(frames), task=task, camera=env.task.camera,
-                      actions=np.asarray(actions), rewards=np.asarray(rewards),
-                      states=np.asarray(states), policy=policy_name, code_version=code_version())
+    record = lambda s, action: (s.last_frame, action, s.reward, s.last_obs)
+    s0, (frames, actions, rewards, states) = _run(env, policy, key, episode_steps, record, progress,
+                                                  f"rollout {task}")
+    frames = np.concatenate([np.asarray(s0.pixels[None, ..., -3:]), frames])
+    states = np.concatenate([np.asarray(s0.obs[None]), states])
+    frames, actions, rewards, states = (np.swapaxes(x, 0, 1) for x in (frames, actions, rewards, states))
+    return ExpertData(frames=frames, task=task, camera=env.task.camera, actions=actions, rewards=rewards,
+                      states=states, policy=policy_name, code_version=code_version())
 
 
 def episode_returns(task: str, policy: Policy, num_episodes: int, key: jax.Array,
-                    episode_steps: int = 1000) -> np.ndarray:
+                    episode_steps: int = 1000, progress: Optional[Progress] = None) -> np.ndarray:
     """[num_episodes] returns of a state-based `policy`, without rendering (same episodes as
     `rollout` with the same key: rendering does not touch the physics)."""
     env = envs.make(task, num_episodes, render=False, episode_steps=episode_steps)
-    run = jax.jit(lambda key: _run(env, policy, key, episode_steps)[1][2].sum(axis=0))
-    return np.asarray(run(key))
+    _, rewards = _run(env, policy, key, episode_steps, lambda s, action: s.reward, progress, f"episodes {task}")
+    return rewards.sum(axis=0)
 
 
 def main(argv=None):
@@ -88,6 +106,7 @@ def main(argv=None):
     p.add_argument("--frame-size", type=int, default=84)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=True, help="output .npz (written atomically)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
     args = p.parse_args(argv)
     if args.policy == "random":
         policy = random_policy(envs.make_task(args.env).model.nu)
@@ -97,8 +116,9 @@ def main(argv=None):
             policy = saved_policy(args.policy, args.env)
         except PolicyError as e:
             raise SystemExit(f"rollout: {e}")
+    say = None if args.quiet else (lambda line: print(line, file=sys.stderr, flush=True))
     data = rollout(args.env, policy, args.episodes, jax.random.key(args.seed),
-                   args.episode_steps, args.frame_size, policy_name=args.policy)
+                   args.episode_steps, args.frame_size, policy_name=args.policy, progress=say)
     save_expert_data(args.out, data)
     print(f"wrote {args.out}: {data.num_episodes} episodes x {data.episode_steps} steps, "
           f"mean return {data.returns.mean():.1f} ({args.policy} policy)")

@@ -80,8 +80,13 @@ def test_damaged_newest_checkpoint_falls_back_to_the_previous(tmp_path, expert_f
 def test_train_py_resume_takes_the_runs_own_settings(tmp_path, expert_file):  # noqa: F811
     out = tmp_path / "run"
     with pytest.raises(SystemExit, match="no checkpoint to resume from"):
-        train.main(["--env", TASK, "--algo", "dacfo", "--expert", str(expert_file), "--out-dir", str(out), *TINY])
+        train.main(["--env", TASK, "--algo", "dacfo", "--expert", str(expert_file), "--out-dir", str(out), *TINY,
+                    "--checkpoint-every", "0"])
         train.main(["--resume", str(out)])
+    finished = tmp_path / "finished"  # small scale checkpoints at every evaluation, the last one too
+    train.main(["--env", TASK, "--algo", "dacfo", "--expert", str(expert_file), "--out-dir", str(finished), *TINY])
+    with pytest.raises(SystemExit, match="is complete .*frame 120 of 120.*nothing to resume"):
+        train.main(["--resume", str(finished)])
     with pytest.raises(SystemExit, match="--resume takes the run's own settings; drop --frames"):
         train.main(["--resume", str(out), "--frames", "10"])
     with pytest.raises(SystemExit, match="no .*config.json; is it a train.py run directory"):

@@ -75,12 +75,16 @@ def test_ship_refuses_to_replace_a_better_expert_and_rejects_other_runs(expert_r
         experts.main(["ship", str(not_a_run)])
 
 
-def test_returns_without_rendering_equal_the_rendered_rollout(shipped):
+def test_returns_without_rendering_equal_the_rendered_rollout(shipped, monkeypatch):
     policy = rollout.saved_policy(shipped / f"{TASK}.npz", TASK)
     key = jax.random.key(3)
-    rendered = rollout.rollout(TASK, policy, 3, key, episode_steps=30, frame_size=32)
-    np.testing.assert_allclose(rollout.episode_returns(TASK, policy, 3, key, episode_steps=30),
-                               rendered.returns, rtol=1e-5)
+    rendered = rollout.rollout(TASK, policy, 3, key, episode_steps=30, frame_size=32)  # one chunk
+    monkeypatch.setattr(rollout, "CHUNK_STEPS", 12)  # chunks of 12, 12 and 6 steps: the same episodes
+    lines = []
+    returns = rollout.episode_returns(TASK, policy, 3, key, episode_steps=30, progress=lines.append)
+    np.testing.assert_allclose(returns, rendered.returns, rtol=1e-5)
+    assert [line.split(" of ")[0] for line in lines] == [f"episodes {TASK}: step {t}/30" for t in (12, 24, 30)]
+    assert all("frames/s, ETA" in line for line in lines)
 
 
 def test_table_has_every_paper_task_and_marks_what_is_shipped(shipped):
@@ -96,7 +100,9 @@ def test_table_has_every_paper_task_and_marks_what_is_shipped(shipped):
 def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, tmp_path):
     cfg = Config.for_task(TASK, num_expert_episodes=2, episode_steps=30, frame_size=32)
     path = str(tmp_path / "cache" / "e.npz")
-    assert experts.ensure_expert_data(cfg, path, progress=quiet)
+    lines = []
+    assert experts.ensure_expert_data(cfg, path, progress=lines.append)
+    assert any(f"rollout {TASK}: step 30/30 of 2 episodes" in line for line in lines)
     data = load_expert_data(path, task=TASK, frame_size=32)
     assert data.num_episodes == 2 and data.episode_steps == 30
     assert data.policy == f"shipped expert {TASK}.npz" and data.code_version.startswith("laifo-jax")

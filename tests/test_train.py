@@ -53,9 +53,32 @@ def tiny_two_seed_run(tmp_path, expert_file, algo):
     return out, read_rows(out)
 
 
+def tensorboard_scalars(directory) -> dict:
+    """{tag: [(step, value), ...]} of the TensorBoard event files in `directory` (TFRecord
+    framing: length u64, its crc u32, the Event proto, its crc u32)."""
+    import struct
+
+    from tensorboardX.proto.event_pb2 import Event
+
+    out = {}
+    for path in sorted(directory.glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        i = 0
+        while i < len(data):
+            (n,) = struct.unpack("<Q", data[i:i + 8])
+            event = Event.FromString(data[i + 12:i + 12 + n])
+            i += 12 + n + 4
+            for v in event.summary.value:
+                out.setdefault(v.tag, []).append((event.step, v.simple_value))
+    return out
+
+
 @pytest.mark.parametrize("algo", ["laifo", "lail", "patchail"])
-def test_tiny_run_with_two_vmapped_seeds_writes_a_log(tmp_path, expert_file, algo):
+def test_tiny_run_with_two_vmapped_seeds_writes_a_log(tmp_path, expert_file, algo, capfd):
     out, rows = tiny_two_seed_run(tmp_path, expert_file, algo)
+    progress = capfd.readouterr().err
+    assert "frame       120/120" in progress and "frames/s per lane" in progress and "ETA" in progress
+    assert "eval return per lane:" in progress
     assert [(int(r["frame"]), int(r["lane"])) for r in rows] == [(f, l) for f in (0, 40, 80, 120) for l in (0, 1)]
     assert [int(r["seed"]) for r in rows[:2]] == [0, 1]
     assert rows[2]["critic_loss"] == "nan" and int(rows[2]["train_episodes"]) == 0  # no update before frame 60
@@ -71,6 +94,28 @@ def test_tiny_run_with_two_vmapped_seeds_writes_a_log(tmp_path, expert_file, alg
     # the two seeds learn differently
     last = [r for r in rows if int(r["frame"]) == 120]
     assert last[0]["critic_loss"] != last[1]["critic_loss"]
+    if algo == "laifo":
+        check_run_directory(out, rows, saved)
+
+
+def check_run_directory(out, rows, saved):
+    """What the quick start promises besides the CSV: TensorBoard events, videos, checkpoints
+    (small scale: at every evaluation), package versions."""
+    from laifo_jax import checkpoint, video
+
+    for lane in (0, 1):
+        scalars = tensorboard_scalars(out / "tensorboard" / f"lane{lane}")
+        logged = [(int(r["frame"]), float(r["eval_return"])) for r in rows if int(r["lane"]) == lane]
+        assert [s for s, _ in scalars["eval_return"]] == [f for f, _ in logged]
+        np.testing.assert_allclose([v for _, v in scalars["eval_return"]], [v for _, v in logged], rtol=1e-5)
+        assert {s for s, _ in scalars["critic_loss"]} == {80, 120}  # not before the first update
+    names = sorted(p.name for p in (out / "videos").iterdir())
+    assert names == ["expert.mp4", *(f"frame_{f:09d}_lane{k}.mp4" for f in (0, 120) for k in (0, 1))]
+    for name in names:  # every video holds whole episodes: 30 steps + the first frame
+        assert video.read_frame_count(str(out / "videos" / name)) == 31, name
+    assert checkpoint.frames_saved(str(out)) == [80, 120]  # the newest two are kept
+    assert saved["packages"]["jax"] == jax.__version__ and saved["packages"]["mujoco"]
+    assert saved["run_options"] == {"num_devices": 1, "checkpoint_every": 40, "video_every": 120}
 
 
 def test_refuses_to_overwrite_a_run(tmp_path, expert_file):
@@ -135,6 +180,10 @@ def test_sweep_reaches_the_lanes_and_lanes_of_one_seed_share_their_init(expert_f
     assert any(not np.allclose(a, b) for a, b in zip(d0, d1))
     returns = np.asarray(trainer.evaluate(ts.agent, jax.random.key(4)))
     assert returns.shape == (2, 2) and np.all(np.isfinite(returns))
+    # recording the evaluation plays the same episodes: each lane's first 2, all 31 frames
+    recorded, frames = trainer.evaluate_recording(ts.agent, jax.random.key(4))
+    np.testing.assert_array_equal(np.asarray(recorded), returns)
+    assert frames.shape == (2, 2, 31, 32, 32, 3) and frames.dtype == np.uint8
 
 
 @pytest.mark.parametrize("algo", ["dacfo", "dac", "expert"])
