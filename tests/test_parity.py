@@ -90,7 +90,8 @@ def test_reward_and_observation_match_dm_control(task_and_physics):
 
 def test_reset_states_inside_dm_control_ranges(task_and_physics):
     task, physics = task_and_physics
-    ours = np.asarray(jax.jit(task.initialize, static_argnums=0)(physics, jax.random.key(3)).qpos)
+    keys = jax.random.split(jax.random.key(3), physics.num_worlds)  # one per world
+    ours = np.asarray(jax.jit(task.initialize, static_argnums=0)(physics, keys).qpos)
     theirs = ref.reset_states(task.suite, N_STATES)
     lo, hi = theirs.min(0), theirs.max(0)
     slack = 0.1 * (hi - lo) + 1e-3
