@@ -134,6 +134,7 @@ def test_refuses_to_overwrite_a_run(tmp_path, expert_file):
     (["--sweep", "lr"], "NAME=V1,V2"),
     (["--num-worlds", "3"], "Config.num_worlds=3"),
     (["--device", "gpu"], "--device gpu, but JAX sees no GPU"),
+    (["--devices", "2"], "num_devices=2, but JAX sees 1 local device"),
     (["--replay-capacity", "100000000000"], r"replay buffers need .* GB .* lower --replay-capacity \(to about"),
     (["--expert", "/nonexistent/x.npz"], "expert data file '/nonexistent/x.npz' does not exist.*laifo_jax.rollout"),
 ])
