@@ -30,6 +30,8 @@ RUN_ALGOS = {"laifo": ("laifo", "pixels"), "lail": ("lail", "pixels"),
 def run_algo_name(algo: str, observation: str) -> str:
     """The --algo name of a (Config.algo, Config.observation) pair (the pair itself if none)."""
     return next((name for name, pair in RUN_ALGOS.items() if pair == (algo, observation)), algo)
+
+
 OBSERVATIONS = ("pixels", "states")
 
 # Per-task settings of the reference's task/*.yaml files: which std-schedule group a task

@@ -118,8 +118,7 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
     info = {
         "expert_return_mean": float(returns.mean()), "expert_return_std": float(returns.std()),
         "expert_episodes": int(episodes), "train_frames": int(policy.meta["frames"]),
-        "train_seconds": _elapsed_at(run_dir, int(os.path.basename(path)[4:].split("_")[0]),
-                                     int(policy.meta["frames"])),
+        "train_seconds": _elapsed_at(run_dir, int(policy.meta["lane"]), int(policy.meta["frames"])),
         "train_device": run.get("device", "unknown"), "train_command": run.get("command", "unknown"),
         "measured_on": device_description(), "shipped_date": datetime.date.today().isoformat(),
     }

@@ -385,9 +385,9 @@ class RunLog:
 
     Rows are appended and flushed as they come, so a killed run keeps every row written.
     `run_options`: how train.py runs it (devices, checkpoint and video intervals), which
-    `--resume` reuses. `resume=True` reopens the run in `out_dir` (its config.json is kept); `keep_until(frame)`
-    then drops the rows after the checkpoint it goes on from, which the resumed run writes
-    again (TensorBoard is told to purge its events after that frame too).
+    `--resume` reuses. `resume=True` reopens the run in `out_dir` (its config.json is kept);
+    `keep_until(frame)` then drops the rows after the checkpoint it goes on from, which the
+    resumed run writes again (TensorBoard is told to purge its events after that frame too).
     """
 
     def __init__(self, out_dir: str, config: Config, lane_info: list[dict], command: str,
