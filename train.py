@@ -69,6 +69,9 @@ def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
                    help="gpu: stop with an error unless JAX sees a GPU (default: whatever JAX sees)")
     p.add_argument("--devices", type=int, default=None, metavar="D",
                    help="split the lanes over D local devices (default: as many as divide the lanes evenly)")
+    p.add_argument("--lane-updates", choices=["vmap", "map"], default=None,
+                   help="how each device runs its lanes' updates: vmapped together (default) or one lane "
+                        "after the other (lax.map); the results are the same, the speed differs (BENCHMARKS.md)")
     p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR",
                    help="go on with the run in RUN_DIR from its newest checkpoint, with its own settings")
@@ -138,8 +141,8 @@ def main(argv=None):
         config, lane_info, algo, observation, scale = _new_run(args, envs, jax, Config, SWEEPABLE, loop)
         options = {"num_devices": args.devices or loop.default_num_devices(len(lane_info)),
                    "checkpoint_every": config.eval_every_frames if scale == "small" else 0,
-                   "video_every": config.num_train_frames}
-    for name in ("checkpoint_every", "video_every"):  # flags given now win, also on resume
+                   "video_every": config.num_train_frames, "lane_updates": "vmap"}
+    for name in ("checkpoint_every", "video_every", "lane_updates"):  # flags given now win, also on resume
         if getattr(args, name) is not None:
             options[name] = getattr(args, name)
     num_devices = options["num_devices"]
@@ -152,7 +155,8 @@ def main(argv=None):
             "its returns are not the paper's. Use --scale paper on a GPU.")
 
     try:
-        trainer = loop.Trainer(config, len(lane_info), num_devices=num_devices)
+        trainer = loop.Trainer(config, len(lane_info), num_devices=num_devices,
+                               lane_updates=options["lane_updates"])
         trainer.check_memory()  # before anything is allocated or rendered
     except (MemoryError, ValueError) as e:
         raise SystemExit(f"train.py: {e}")
@@ -268,7 +272,8 @@ def _resumed_run(args, parser):
             saved = json.load(f)
     except FileNotFoundError:
         raise SystemExit(f"train.py: --resume {args.resume!r}: no {path}; is it a train.py run directory?")
-    options = {"num_devices": 1, "checkpoint_every": 0, "video_every": 0, **saved.get("run_options", {})}
+    options = {"num_devices": 1, "checkpoint_every": 0, "video_every": 0, "lane_updates": "vmap",
+               **saved.get("run_options", {})}
     return Config(**saved["config"]), saved["lanes"], saved.get("expert"), options
 
 

@@ -31,9 +31,9 @@ TINY = dict(frame_size=32, batch_size=8, hidden_dim=32, feature_dim=8, seed_fram
             num_expl_steps=20, num_expert_episodes=2, episode_steps=30, num_eval_episodes=2)
 
 
-def one(task: str, k: int, w: int, capacity: int, tiny: bool, devices: int = 1) -> dict:
+def one(task: str, k: int, w: int, capacity: int, tiny: bool, devices: int = 1, lane_updates: str = "vmap") -> dict:
     cfg = lj.Config.for_task(task, num_worlds=w, replay_capacity=capacity, **(TINY if tiny else {}))
-    trainer = loop.Trainer(cfg, k, num_devices=devices)
+    trainer = loop.Trainer(cfg, k, num_devices=devices, lane_updates=lane_updates)
     s = cfg.frame_size
     frames = jax.jit(lambda key: jax.random.randint(
         key, (cfg.num_expert_episodes, cfg.episode_steps + 1, s, s, 3), 0, 256).astype(jnp.uint8))(jax.random.key(1))
@@ -52,7 +52,7 @@ def one(task: str, k: int, w: int, capacity: int, tiny: bool, devices: int = 1) 
     returns = jax.block_until_ready(trainer.evaluate(ts.agent, jax.random.key(3)))
     eval_s = time.perf_counter() - t0
     fps = steps * w / train_s
-    return {"task": task, "lanes": k, "devices": devices, "worlds": w, "capacity": capacity, "frames_per_s_per_lane": fps,
+    return {"task": task, "lanes": k, "devices": devices, "lane_updates": lane_updates, "worlds": w, "capacity": capacity, "frames_per_s_per_lane": fps,
             "updates_per_s_per_lane": updates / train_s, "eval_s": eval_s,
             "compile_and_seed_s": compile_and_seed_s, "peak_gb": common.peak_memory_gb(),
             "finite": bool(jnp.all(jnp.isfinite(returns)) and jnp.all(jnp.isfinite(log.metrics["critic_loss"]))),
@@ -69,6 +69,8 @@ def main(argv=None):
                         "per device)")
     p.add_argument("--devices", nargs="+", type=int, default=[1],
                    help="local devices to split the lanes over (each K runs with each D that divides it)")
+    p.add_argument("--lane-updates", choices=loop.LANE_UPDATES, default="vmap",
+                   help="how each device runs its lanes' updates (Trainer(lane_updates=))")
     p.add_argument("--tiny", action="store_true", help="tiny sizes: a CPU smoke test of this script, "
                    "writes nothing")
     p.add_argument("--one", type=int, nargs=2, default=None, help=argparse.SUPPRESS)  # K D
@@ -76,24 +78,25 @@ def main(argv=None):
     if args.one is not None:
         k, d = args.one
         cap = args.capacity or min(1_000_000, 1_600_000 * d // k)
-        print("RESULT " + json.dumps(one(args.task, k, args.worlds, cap, args.tiny, d)), flush=True)
+        print("RESULT " + json.dumps(one(args.task, k, args.worlds, cap, args.tiny, d, args.lane_updates)), flush=True)
         return
     rows, results = [], []
     for k, d in [(k, d) for k in args.lanes for d in args.devices if k % d == 0]:
         cmd = [sys.executable, __file__, "--task", args.task, "--worlds", str(args.worlds), "--one", str(k), str(d)]
         cmd += ["--capacity", str(args.capacity)] if args.capacity else []
         cmd += ["--tiny"] if args.tiny else []
+        cmd += ["--lane-updates", args.lane_updates]
         out = subprocess.run(cmd, capture_output=True, text=True)
         lines = [l for l in out.stdout.splitlines() if l.startswith("RESULT ")]
         if out.returncode or not lines:
             print(out.stdout[-3000:], out.stderr[-3000:], file=sys.stderr)
-            rows.append(f"| {k} | {d} | {args.worlds} | failed (exit {out.returncode}) | | | | | | |")
+            rows.append(f"| {k} | {d} | {args.lane_updates} | {args.worlds} | failed (exit {out.returncode}) | | | | | | |")
             continue
         r = json.loads(lines[-1][len("RESULT "):])
         results.append(r)
         print(r, flush=True)
         peak = "n/a" if r["peak_gb"] is None else f"{r['peak_gb']:.1f}"
-        rows.append(f"| {k} | {d} | {r['worlds']} | {r['capacity']:,} | {r['frames_per_s_per_lane']:,.0f} | "
+        rows.append(f"| {k} | {d} | {args.lane_updates} | {r['worlds']} | {r['capacity']:,} | {r['frames_per_s_per_lane']:,.0f} | "
                     f"{k * r['frames_per_s_per_lane']:,.0f} | {r['updates_per_s_per_lane']:,.0f} | "
                     f"{r['eval_s']:.1f} | {r['hours_1m'] * 60:.0f} | {peak} |")
     device = common.device_name()
@@ -103,12 +106,13 @@ def main(argv=None):
         "per lane at batch 256), timed over one chunk of seed_frames frames after a compiling chunk. "
         "Expert frames are random (throughput only). 1M-frame minutes = 1M / frames/s + 100 evaluations.",
         "",
-        "| lanes | devices | worlds/lane | replay slots/lane | frames/s per lane | frames/s total | updates/s per "
+        "| lanes | devices | lane updates | worlds/lane | replay slots/lane | frames/s per lane | frames/s total | updates/s per "
         "lane | one eval (s) | 1M frames (min) | peak GB (device 0) |",
-        "|---|---|---|---|---|---|---|---|---|---|", *rows, ""])
+        "|---|---|---|---|---|---|---|---|---|---|---|", *rows, ""])
     print(body)
     if not args.tiny:
-        common.write_section(common.BENCHMARKS_MD, f"## training loop: {device}", body)
+        how = "" if args.lane_updates == "vmap" else f", lane updates by {args.lane_updates}"
+        common.write_section(common.BENCHMARKS_MD, f"## training loop{how}: {device}", body)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@
 steps (2.1 GB), batch 256 agent + 256 expert stacks of 84x84x9, hidden 1024. Times
 (mean of 20 calls after a warm-up) `replay.add` (donated), `replay.sample`,
 `expert_sample`, the jitted `update` (default and highest matmul precision) and the
-update vmapped over 2 and 4 lanes, then writes the table into BENCHMARKS.md.
+update over 2 and 4 lanes, vmapped and by `lax.map` (the two `Trainer(lane_updates=)`),
+then writes the table into BENCHMARKS.md.
 """
 
 import argparse
@@ -77,6 +78,10 @@ def main(argv=None):
         ms, _ = timeit(jax.jit(jax.vmap(lj.update)), states, jax.tree_util.tree_map(stack, batch),
                        jax.tree_util.tree_map(stack, ebatch), jax.random.split(jax.random.key(7), k))
         rows.append((f"update vmapped over {k} lanes (per call)", ms))
+        one_by_one = jax.jit(lambda *a: jax.lax.map(lambda x: lj.update(*x), a))
+        ms, _ = timeit(one_by_one, states, jax.tree_util.tree_map(stack, batch),
+                       jax.tree_util.tree_map(stack, ebatch), jax.random.split(jax.random.key(7), k))
+        rows.append((f"update over {k} lanes by lax.map, one after the other (per call)", ms))
     peak = common.peak_memory_gb()
     device = common.device_name()
     lines = [f"| {name} | {ms:.3f} | {1e3 / ms:,.0f} |" for name, ms in rows]

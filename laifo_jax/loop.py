@@ -121,6 +121,12 @@ def lane_keys_and_hparams(key: jax.Array, lane_info: list[dict]) -> tuple[jax.Ar
     return keys, hparams
 
 
+# How a device runs its lanes' updates: vmapped into one batched program, or one lane after
+# the other (`lax.map`). Vmapped per-lane conv weights become grouped convolutions, which
+# GPUs run slower than one conv per lane (BENCHMARKS.md); results are the same either way.
+LANE_UPDATES = ("vmap", "map")
+
+
 def _updates_schedule(config: Config) -> tuple[int, int]:
     """(updates per update step, env steps between update steps)."""
     w, ue = config.num_worlds, config.update_every
@@ -144,7 +150,9 @@ class Trainer:
     """The jitted pieces of a run of `config` with `num_lanes` lanes on `num_devices`
     local devices (see module doc)."""
 
-    def __init__(self, config: Config, num_lanes: int, num_devices: int = 1):
+    def __init__(self, config: Config, num_lanes: int, num_devices: int = 1, lane_updates: str = "vmap"):
+        if lane_updates not in LANE_UPDATES:
+            raise ValueError(f"lane_updates={lane_updates!r}; use one of {', '.join(LANE_UPDATES)}.")
         if config.task_name not in envs.TASKS:
             raise ValueError(f"Unknown task {config.task_name!r}. Valid tasks: {', '.join(sorted(envs.TASKS))}.")
         available = jax.local_devices()
@@ -161,6 +169,7 @@ class Trainer:
         self.config = config
         self.num_lanes = num_lanes
         self.num_devices = num_devices
+        self.lane_updates = lane_updates
         self.local_lanes = num_lanes // num_devices  # lanes on each device
         self.mesh = Mesh(np.array(available[:num_devices]), ("lanes",)) if num_devices > 1 else None
         self.pixels = config.observation == "pixels"
@@ -286,6 +295,8 @@ class Trainer:
             batch = jax.vmap(replay_lib.sample, (0, 0, None))(buf, ks[:, 0], cfg.batch_size)
             expert_batch = None if expert is None else jax.vmap(
                 replay_lib.expert_sample, (None, 0, None))(expert, ks[:, 1], cfg.batch_size)
+            if self.lane_updates == "map":
+                return jax.lax.map(lambda a: agent_lib.update(*a, frame), (agents, batch, expert_batch, ks[:, 2]))
             return jax.vmap(agent_lib.update, (0, 0, 0, 0, None))(agents, batch, expert_batch, ks[:, 2], frame)
 
         keys = jax.vmap(lambda kk: jax.random.split(kk, self.updates_per_step))(keys)  # [K, U]

@@ -33,7 +33,8 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
     laifo = rows[("cartpole_swingup", "laifo")]
     final = np.array([860, 880, 400])
     assert f"| 3 | 1,000 | {final.mean():.0f} +- {final.std():.0f} | 873 +- 3.6 | table_V-IfO |" in laifo
-    assert f"{final.mean() / 881:.2f}" in laifo  # no shipped cartpole expert: the paper's 881
+    # vs paper in paper stds; normalised by the paper's 881 (the fixture ships no cartpole expert)
+    assert f"| table_V-IfO | {(final.mean() - 873) / 3.6:+.1f} | {final.mean() / 881:.2f} |" in laifo
     # 75% of 881 = 660.75: lane 1 at frame 500 (1 min), lane 2 at frame 1000 (2 min), lane 3 never
     assert "| 750 (2/3 lanes) | 1.5 |" in laifo
     assert "1,000 of 3,000 (cut short)" in rows[("cartpole_swingup", "lail")]

@@ -2,8 +2,9 @@
 
 The CPU stands in for a multi-GPU host: a subprocess starts JAX with
 XLA_FLAGS=--xla_force_host_platform_device_count=4 and trains 4 LAIfO lanes from pixels
-once on one device (vmapped) and once sharded over 4 devices (one lane, its worlds and
-its renderer per device). Both must end with the same parameters, metrics and returns.
+once on one device (vmapped), once on one device with the lanes' updates one after the
+other (`lane_updates="map"`) and once sharded over 4 devices (one lane, its worlds and
+its renderer per device). All must end with the same parameters, metrics and returns.
 """
 
 import os
@@ -30,19 +31,20 @@ def _floats(tree):
 
 
 def compare_one_and_four_devices(expert_path: str) -> None:
-    """Run in a process that sees 4 devices: 4 lanes vmapped on one vs sharded over 4."""
+    """Run in a process that sees 4 devices: 4 lanes vmapped on one vs mapped on one vs
+    sharded over 4."""
     assert len(jax.devices()) == 4, jax.devices()
     cfg = lj.Config.for_task(TASK, **CONFIG)
     expert = loop.load_expert_buffer(cfg, expert_path)
     keys, hparams = loop.lane_keys_and_hparams(jax.random.key(3), loop.lanes(4))
     runs = {}
-    for d in (1, 4):
-        trainer = loop.Trainer(cfg, 4, num_devices=d)
+    for d, lane_updates in ((1, "vmap"), (1, "map"), (4, "vmap")):
+        trainer = loop.Trainer(cfg, 4, num_devices=d, lane_updates=lane_updates)
         ts = trainer.init(keys, hparams)
         ts, log = trainer.train_chunk(ts, expert, 30)  # 60 frames per lane
         returns = trainer.evaluate(ts.agent, jax.random.key(4))
-        runs[d] = (ts, jax.device_get(log), np.asarray(returns))
-    (one, log1, ret1), (four, log4, ret4) = runs[1], runs[4]
+        runs[d, lane_updates] = (ts, jax.device_get(log), np.asarray(returns))
+    (one, log1, ret1), (four, log4, ret4) = runs[1, "vmap"], runs[4, "vmap"]
     leaf = jax.tree_util.tree_leaves(four.agent)[0]
     assert len(leaf.sharding.device_set) == 4 and leaf.addressable_shards[0].data.shape[0] == 1
     assert jax.tree_util.tree_leaves(four.env)[0].shape[0] == 4  # each device's own worlds
@@ -53,7 +55,13 @@ def compare_one_and_four_devices(expert_path: str) -> None:
     for name in log1.metrics:
         np.testing.assert_allclose(log1.metrics[name], log4.metrics[name], rtol=1e-4, atol=1e-5, err_msg=name)
     np.testing.assert_allclose(ret1, ret4, rtol=1e-4, atol=1e-5)
-    print("sharded run equals the vmapped run")
+    mapped, log_m, ret_m = runs[1, "map"]
+    for a, b in zip(_floats(one.agent), _floats(mapped.agent)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
+    for name in log1.metrics:
+        np.testing.assert_allclose(log1.metrics[name], log_m.metrics[name], rtol=1e-4, atol=1e-5, err_msg=name)
+    np.testing.assert_allclose(ret1, ret_m, rtol=1e-4, atol=1e-5)
+    print("sharded and mapped runs equal the vmapped run")
 
 
 def test_four_sharded_lanes_equal_four_vmapped_lanes(expert_file):
@@ -62,13 +70,15 @@ def test_four_sharded_lanes_equal_four_vmapped_lanes(expert_file):
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
                           timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-6000:]
-    assert "sharded run equals the vmapped run" in done.stdout
+    assert "sharded and mapped runs equal the vmapped run" in done.stdout
 
 
 def test_lanes_must_split_evenly_over_the_devices():
     cfg = lj.Config.for_task(TASK, **CONFIG)
     with pytest.raises(ValueError, match="JAX sees 1 local device"):
         loop.Trainer(cfg, 4, num_devices=2)
+    with pytest.raises(ValueError, match="use one of vmap, map"):
+        loop.Trainer(cfg, 4, lane_updates="scan")
     assert loop.default_num_devices(3) == 1  # this process sees one device
 
 
