@@ -1,12 +1,12 @@
 """The fused update alone, and the replay around it, at the paper's sizes.
 
-    python benchmarks/update_step.py [--worlds 16]
+    python benchmarks/update_step.py [--worlds 16] [--lanes 2 4]
 
 1M-slot replay (21 GB) filled with 3000 random steps, 100 expert episodes of 1000
 steps (2.1 GB), batch 256 agent + 256 expert stacks of 84x84x9, hidden 1024. Times
 (mean of 20 calls after a warm-up) `replay.add` (donated), `replay.sample`,
 `expert_sample`, the jitted `update` (default and highest matmul precision) and the
-update over 2 and 4 lanes, vmapped and by `lax.map` (the two `Trainer(lane_updates=)`),
+update over 2 and 4 lanes (`--lanes`), vmapped and by `lax.map` (the two `Trainer(lane_updates=)`),
 then writes the table into BENCHMARKS.md.
 """
 
@@ -32,6 +32,7 @@ def timeit(fn, *args, n=20):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--worlds", type=int, default=16, help="worlds the replay is split into")
+    p.add_argument("--lanes", type=int, nargs="+", default=[2, 4], help="lane counts for the vmap / lax.map rows")
     args = p.parse_args(argv)
     w = args.worlds
     cfg = lj.Config.for_task("cheetah_run")
@@ -72,7 +73,7 @@ def main(argv=None):
             assert all(bool(jnp.isfinite(v)) for v in metrics.values()), metrics
             update_ms[precision] = ms
             rows.append((f"update (LAIfO, B=256, matmul precision {precision})", ms))
-    for k in (2, 4):
+    for k in args.lanes:
         states = jax.vmap(lambda kk: lj.init(cfg, kk, cfg.obs_shape, a_dim))(jax.random.split(jax.random.key(6), k))
         stack = lambda x: jnp.stack([x] * k)
         ms, _ = timeit(jax.jit(jax.vmap(lj.update)), states, jax.tree_util.tree_map(stack, batch),
