@@ -5,7 +5,8 @@
 1M-slot replay (21 GB) filled with 3000 random steps, 100 expert episodes of 1000
 steps (2.1 GB), batch 256 agent + 256 expert stacks of 84x84x9, hidden 1024. Times
 (mean of 20 calls after a warm-up) `replay.add` (donated), `replay.sample`,
-`expert_sample`, the jitted `update` (default and highest matmul precision) and the
+`expert_sample`, the jitted `update` (default and highest matmul precision, and with
+bf16 convolutions, `Config.conv_dtype="bfloat16"`) and the
 update over 2 and 4 lanes (`--lanes`), vmapped and by `lax.map` (the two `Trainer(lane_updates=)`),
 then writes the table into BENCHMARKS.md.
 """
@@ -65,14 +66,17 @@ def main(argv=None):
     ms, ebatch = timeit(jax.jit(lj.replay.expert_sample, static_argnums=2), expert, jax.random.key(3), cfg.batch_size)
     rows.append(("expert_sample B=256 of 100 x 1000 steps", ms))
 
-    update_ms = {}
     for precision in ("default", "highest"):
         with jax.default_matmul_precision(precision):
             state = lj.init(cfg, jax.random.key(4), cfg.obs_shape, a_dim)
             ms, (_, metrics) = timeit(jax.jit(lj.update), state, batch, ebatch, jax.random.key(5))
             assert all(bool(jnp.isfinite(v)) for v in metrics.values()), metrics
-            update_ms[precision] = ms
             rows.append((f"update (LAIfO, B=256, matmul precision {precision})", ms))
+    fast = cfg.replace(conv_dtype="bfloat16")
+    state = lj.init(fast, jax.random.key(4), cfg.obs_shape, a_dim)
+    ms, (_, metrics) = timeit(jax.jit(lj.update), state, batch, ebatch, jax.random.key(5))
+    assert all(bool(jnp.isfinite(v)) for v in metrics.values()), metrics
+    rows.append(("update (LAIfO, B=256, conv_dtype bfloat16: convolutions in bf16)", ms))
     for k in args.lanes:
         states = jax.vmap(lambda kk: lj.init(cfg, kk, cfg.obs_shape, a_dim))(jax.random.split(jax.random.key(6), k))
         stack = lambda x: jnp.stack([x] * k)

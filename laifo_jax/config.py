@@ -33,6 +33,7 @@ def run_algo_name(algo: str, observation: str) -> str:
 
 
 OBSERVATIONS = ("pixels", "states")
+CONV_DTYPES = ("float32", "bfloat16")
 
 # Per-task settings of the reference's task/*.yaml files: which std-schedule group a task
 # belongs to (easy 100k, medium 500k, hard 2M steps) and the task-specific overrides.
@@ -90,6 +91,9 @@ class Config:
     # networks
     feature_dim: int = 50
     hidden_dim: int = 1024
+    # the encoder's (and PatchAIL's) convolutions compute in this dtype; parameters, the trunk
+    # and the heads stay float32. "bfloat16" is not the paper's: a speed option (BENCHMARKS.md).
+    conv_dtype: str = "float32"
 
     # optimisation (Adam, torch defaults betas (0.9, 0.999), eps 1e-8)
     lr: float = 1e-4  # actor, critic and encoder
@@ -138,6 +142,8 @@ class Config:
 
         if self.algo not in ALGOS:
             fail("algo", f"one of {ALGOS}", "pass algo='laifo' (frames only) or algo='lail' (frames + actions)")
+        if self.conv_dtype not in CONV_DTYPES:
+            fail("conv_dtype", f"one of {CONV_DTYPES}", "pass conv_dtype='float32' (the paper's)")
         if self.observation not in OBSERVATIONS:
             fail("observation", f"one of {OBSERVATIONS}", "pass observation='pixels' or 'states'")
         if not isinstance(self.task_name, str) or not self.task_name:

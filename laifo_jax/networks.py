@@ -36,18 +36,20 @@ def _dense(features: int, name: str | None = None) -> nn.Dense:
 
 
 class ConvNet(nn.Module):
-    """uint8 (or float in [0, 255]) NHWC frame stacks -> [B, 35, 35, 32] for 84x84."""
+    """uint8 (or float in [0, 255]) NHWC frame stacks -> float32 [B, 35, 35, 32] for 84x84.
+    `dtype`: what the convolutions compute in (float32 parameters either way)."""
 
     channels: int = 32
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs):
         x = obs.astype(jnp.float32) / 255.0 - 0.5
         for i, stride in enumerate((2, 1, 1, 1)):
-            x = nn.Conv(self.channels, (3, 3), strides=(stride, stride), padding="VALID",
+            x = nn.Conv(self.channels, (3, 3), strides=(stride, stride), padding="VALID", dtype=self.dtype,
                         kernel_init=conv_init, bias_init=zeros, name=f"conv{i}")(x)
             x = nn.relu(x)
-        return x
+        return x.astype(jnp.float32)
 
 
 class Trunk(nn.Module):
@@ -66,9 +68,10 @@ class Encoder(nn.Module):
     """phi: [B, H, W, 3*stack] frames -> [B, feature_dim] latent z."""
 
     feature_dim: int
+    conv_dtype: str = "float32"
 
     def setup(self):
-        self.convnet = ConvNet()
+        self.convnet = ConvNet(dtype=self.conv_dtype)
         self.trunk = Trunk(self.feature_dim)
 
     def conv_features(self, obs):
@@ -135,7 +138,9 @@ class Discriminator(nn.Module):
 
 
 class PatchDiscriminator(nn.Module):
-    """[B, H, W, 2 * 3 * stack] pixel pairs (0..255) -> [B, P, P] patch logits (expert = 1)."""
+    """[B, H, W, 2 * 3 * stack] pixel pairs (0..255) -> float32 [B, P, P] patch logits (expert = 1)."""
+
+    dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x):
@@ -143,21 +148,22 @@ class PatchDiscriminator(nn.Module):
         for i, (channels, stride) in enumerate(((32, 2), (64, 1), (128, 1), (1, 1))):
             if i:
                 x = nn.leaky_relu(x, 0.2)
-            x = nn.Conv(channels, (4, 4), strides=(stride, stride), padding=((1, 1), (1, 1)),
+            x = nn.Conv(channels, (4, 4), strides=(stride, stride), padding=((1, 1), (1, 1)), dtype=self.dtype,
                         kernel_init=conv_init, bias_init=zeros, name=f"conv{i}")(x)
-        return x[..., 0]
+        return x[..., 0].astype(jnp.float32)
 
 
 class Networks:
     """The four modules of one agent, built from a Config and the action size."""
 
     def __init__(self, feature_dim: int, hidden_dim: int, action_dim: int, observation: str = "pixels",
-                 algo: str = "laifo"):
-        self.encoder = Encoder(feature_dim) if observation == "pixels" else StateEncoder()
+                 algo: str = "laifo", conv_dtype: str = "float32"):
+        self.encoder = Encoder(feature_dim, conv_dtype) if observation == "pixels" else StateEncoder()
         self.actor = Actor(action_dim, hidden_dim)
         self.critic = Critic(hidden_dim)
-        self.discriminator = PatchDiscriminator() if algo == "patchail" else Discriminator(hidden_dim)
+        self.discriminator = PatchDiscriminator(conv_dtype) if algo == "patchail" else Discriminator(hidden_dim)
 
     @classmethod
     def from_config(cls, config, action_dim: int) -> "Networks":
-        return cls(config.feature_dim, config.hidden_dim, action_dim, config.observation, config.algo)
+        return cls(config.feature_dim, config.hidden_dim, action_dim, config.observation, config.algo,
+                   config.conv_dtype)

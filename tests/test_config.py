@@ -43,7 +43,7 @@ def test_for_task_overrides_and_errors():
 
 
 @pytest.mark.parametrize("field,value", [
-    ("algo", "gail"), ("n_step", 0), ("batch_size", 2.5), ("feature_dim", -1), ("lr", 0.0),
+    ("algo", "gail"), ("conv_dtype", "float16"), ("n_step", 0), ("batch_size", 2.5), ("feature_dim", -1), ("lr", 0.0),
     ("critic_target_tau", 0.0), ("critic_target_tau", 1.5), ("discount", 1.2), ("grad_penalty", -1.0),
     ("augment", "yes"), ("stddev_clip", -0.1), ("seed_frames", -5), ("frame_stack", True),
     ("task_name", ""),

@@ -154,3 +154,19 @@ def test_crop_equals_drq_bilinear_grid_sample():
     ref = _grid_sample_reference(x, shift_xy, 4)
     got = np.asarray(augment.shift_crop(jnp.asarray(x), jnp.asarray(shift_xy[:, ::-1].copy()), 4))
     np.testing.assert_allclose(got.astype(np.float64), ref, atol=1e-6)
+
+
+def test_bfloat16_convolutions_keep_float32_parameters_and_stay_close(encoder, obs):
+    """Config.conv_dtype="bfloat16": same parameters (float32), bf16 conv compute, float32 z
+    within bf16 rounding of the float32 encoder's."""
+    enc, params = encoder
+    fast = Encoder(50, "bfloat16")
+    assert jax.tree_util.tree_structure(fast.init(jax.random.key(1), obs)) == jax.tree_util.tree_structure(params)
+    assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(fast.init(jax.random.key(1), obs)))
+    h32 = enc.apply(params, obs, method=Encoder.conv_features)
+    h16 = fast.apply(params, obs, method=Encoder.conv_features)
+    assert h16.dtype == jnp.float32 and not np.array_equal(h16, h32)  # it did compute in bf16
+    np.testing.assert_allclose(h16, h32, atol=0.05 * float(jnp.abs(h32).max()))
+    z16, z32 = fast.apply(params, obs), enc.apply(params, obs)
+    assert z16.dtype == jnp.float32
+    np.testing.assert_allclose(z16, z32, atol=0.05)
