@@ -1,0 +1,211 @@
+"""The reference PyTorch implementation against ours, on the same card.
+
+    python benchmarks/reference.py --reference-dir PATH/TO/AIL_from_visual_obs
+
+PATH is a checkout of VittorioGiammarino/AIL_from_visual_obs (outside this repository;
+nothing of it is copied here). Its LAIfO agent (`agents/drail.py`, `DrailAgent` with
+observations only, BCE loss, as in the paper) is built at the paper's sizes: 84x84x9
+stacks, batch 256, hidden 1024, feature 50, 6 actions (cheetah_run), with
+`cudnn.benchmark` on as its train_DRAIL.py sets it. Timed, mean over `--calls` after
+a warm-up, against the same parts of ours (`laifo_jax.update` and `laifo_jax.act`):
+- the update, batches already on the device (both leave their replay loaders out);
+- act on one stack, the reference from a host numpy array as its loop does, ours on
+  the device inside the loop, so ours is timed as a jitted call on a device array;
+- with `--env-frames`, one frame of the reference's env: dm_control stepped on the CPU
+  and rendered 84x84 by MuJoCo's OpenGL (MUJOCO_GL, default egl), and one frame of
+  ours (1 world, physics + ray-traced render + stack, in a jitted scan).
+Each side runs in its own process (PyTorch and XLA each load their own CUDA libraries).
+Per-frame cost = env frame + act + update / 2 (one update every 2 frames) for both
+sides, the same sum; the ratio is the reference's over ours. Writes the table into
+BENCHMARKS.md. The reference's modules import hydra, omegaconf and torch's TensorBoard
+writer for their training scripts only; where those are not installed, empty stand-ins
+are put in sys.modules so that the agent module imports.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+import types
+
+import common  # first: puts the repository root on sys.path
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import laifo_jax as lj
+
+B, A = 256, 6  # batch; cheetah_run's action size
+
+
+def _stand_ins():
+    import importlib.util
+
+    for name in ("hydra", "omegaconf"):
+        if importlib.util.find_spec(name) is None:
+            sys.modules[name] = types.ModuleType(name)
+    if not hasattr(sys.modules.get("omegaconf"), "OmegaConf"):
+        sys.modules["omegaconf"].OmegaConf = object
+    try:
+        import torch.utils.tensorboard  # noqa: F401
+    except ImportError:
+        tb = types.ModuleType("torch.utils.tensorboard")
+        tb.SummaryWriter = object
+        sys.modules["torch.utils.tensorboard"] = tb
+
+
+def time_reference(reference_dir: str, calls: int) -> dict:
+    import torch
+
+    _stand_ins()
+    sys.path.insert(0, reference_dir)
+    from agents.drail import DrailAgent
+
+    torch.backends.cudnn.benchmark = True  # as its train_DRAIL.py
+    dev = "cuda" if torch.cuda.is_available() else "cpu"
+    sync = torch.cuda.synchronize if dev == "cuda" else (lambda: None)
+    cfg = lj.Config.for_task("cheetah_run")
+    agent = DrailAgent(obs_shape=(9, 84, 84), action_shape=(A,), device=dev, lr=cfg.lr, feature_dim=cfg.feature_dim,
+                       hidden_dim=cfg.hidden_dim, critic_target_tau=cfg.critic_target_tau,
+                       num_expl_steps=cfg.num_expl_steps, update_every_steps=cfg.update_every,
+                       stddev_schedule=f"linear(1.0,0.1,{cfg.stddev_duration})", stddev_clip=cfg.stddev_clip,
+                       use_tb=False, reward_d_coef=2.0, discriminator_lr=cfg.discriminator_lr,
+                       spectral_norm_bool=False, GAN_loss="bce", from_dem=False)
+    img = lambda: torch.randint(0, 256, (B, 9, 84, 84), dtype=torch.uint8, device=dev)
+    batch = (img(), torch.rand(B, A, device=dev) * 2 - 1, torch.rand(B, 1, device=dev),
+             torch.full((B, 1), 0.97, device=dev), img())
+    expert = (img(), torch.zeros(B, A, device=dev), torch.zeros(B, 1, device=dev), torch.ones(B, 1, device=dev), img())
+    it, it_e = iter(lambda: batch, None), iter(lambda: expert, None)
+    step = 100_000  # even: it updates only when step % update_every_steps == 0
+    for i in range(5):  # warm-up: cuDNN autotuning, the allocator
+        agent.update(it, it_e, step + 2 * i)
+    sync()
+    t0 = time.perf_counter()
+    for i in range(calls):
+        agent.update(it, it_e, step + 2 * i)
+    sync()
+    update_ms = (time.perf_counter() - t0) / calls * 1e3
+    obs = np.random.default_rng(0).integers(0, 256, (9, 84, 84), dtype=np.uint8)
+    with torch.no_grad():  # as its train loop acts
+        for _ in range(10):
+            agent.act(obs, step, eval_mode=False)
+        t0 = time.perf_counter()
+        for _ in range(10 * calls):
+            agent.act(obs, step, eval_mode=False)
+    act_ms = (time.perf_counter() - t0) / (10 * calls) * 1e3
+    return {"update_ms": update_ms, "act_ms": act_ms, "torch": torch.__version__}
+
+
+def time_ours(calls: int) -> dict:
+    cfg = lj.Config.for_task("cheetah_run")
+    ks = jax.random.split(jax.random.key(0), 8)
+    img = lambda k: jax.random.randint(k, (B, *cfg.obs_shape), 0, 256).astype(jnp.uint8)
+    batch = lj.replay.Transition(obs=img(ks[0]), action=jax.random.uniform(ks[1], (B, A), minval=-1, maxval=1),
+                                 reward=jax.random.uniform(ks[2], (B,)), discount=jnp.full((B,), 0.97),
+                                 next_obs=img(ks[3]))
+    expert = lj.replay.ExpertTransition(obs=img(ks[4]), next_obs=img(ks[5]), action=None)
+    state = lj.init(cfg, ks[6], cfg.obs_shape, A)
+    update = jax.jit(lj.update)
+
+    def timed(fn, *args, n):
+        out = jax.block_until_ready(fn(*args))
+        t0 = time.perf_counter()
+        for _ in range(n):
+            out = fn(*args)
+        jax.block_until_ready(out)
+        return (time.perf_counter() - t0) / n * 1e3
+
+    update_ms = timed(update, state, batch, expert, ks[7], n=calls)
+    obs = img(ks[0])[:1]
+    act = jax.jit(lambda s, o, k: lj.act(s, o, k, 100_000))
+    act_ms = timed(act, state, obs, ks[1], n=10 * calls)
+    return {"update_ms": update_ms, "act_ms": act_ms}
+
+
+def reference_env_frame_ms(frames: int) -> float:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from dm_control import suite
+
+    env = suite.load("cheetah", "run", task_kwargs={"random": 0})
+    rng = np.random.default_rng(0)
+    shape = env.action_spec().shape
+    env.reset()
+    for _ in range(20):
+        env.step(rng.uniform(-1, 1, shape))
+        env.physics.render(84, 84, camera_id=0)
+    t0 = time.perf_counter()
+    for _ in range(frames):
+        if env.step(rng.uniform(-1, 1, shape)).last():
+            env.reset()
+        env.physics.render(84, 84, camera_id=0)
+    return (time.perf_counter() - t0) / frames * 1e3
+
+
+def our_env_frame_ms(frames: int) -> float:
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from env_steps import measure
+
+    return 1e3 / measure("cheetah_run", 1, frames)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--reference-dir", required=True,
+                   help="a checkout of VittorioGiammarino/AIL_from_visual_obs (holds agents/drail.py)")
+    p.add_argument("--calls", type=int, default=50, help="timed updates per side (act: 10x as many)")
+    p.add_argument("--env-frames", type=int, default=0, help="also time this many env frames per side (0: not)")
+    p.add_argument("--side", choices=["reference", "ours"], default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if not os.path.isfile(os.path.join(args.reference_dir, "agents", "drail.py")):
+        raise SystemExit(f"reference.py: {args.reference_dir!r} has no agents/drail.py; pass a checkout of "
+                         "VittorioGiammarino/AIL_from_visual_obs as --reference-dir.")
+    if args.side is not None:  # one side, in this process
+        if args.side == "reference":
+            out = time_reference(args.reference_dir, args.calls)
+            try:  # MuJoCo's OpenGL needs a GL library (EGL, OSMesa) that a machine may not have
+                out.update(env_ms=reference_env_frame_ms(args.env_frames) if args.env_frames else None)
+            except Exception as e:  # noqa: BLE001 (any GL failure: report it, keep the update figures)
+                out.update(env_ms=None, env_error=f"{type(e).__name__}: {e}"[:300])
+        else:
+            out = time_ours(args.calls)
+            out.update(env_ms=our_env_frame_ms(args.env_frames) if args.env_frames else None)
+        print("RESULT " + json.dumps(out), flush=True)
+        return
+    sides = {}
+    for side in ("reference", "ours"):
+        cmd = [sys.executable, __file__, "--reference-dir", args.reference_dir, "--calls", str(args.calls),
+               "--env-frames", str(args.env_frames), "--side", side]
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+        if done.returncode or not lines:
+            raise SystemExit(f"reference.py: the {side} side failed (exit {done.returncode}):\n"
+                             f"{done.stdout[-2000:]}\n{done.stderr[-4000:]}")
+        sides[side] = json.loads(lines[-1][len("RESULT "):])
+        print(side, sides[side], flush=True)
+    theirs, ours = sides["reference"], sides["ours"]
+    parts = [("update, batch 256 (ms)", "update_ms"), ("act, one stack (ms)", "act_ms")]
+    env_timed = bool(args.env_frames) and theirs["env_ms"] is not None
+    if env_timed:
+        parts.append(("env frame, 1 world: physics + 84x84 render (ms)", "env_ms"))
+    rows = [f"| {name} | {theirs[k]:.2f} | {ours[k]:.2f} | {theirs[k] / ours[k]:.1f}x |" for name, k in parts]
+    if env_timed:
+        per_frame = {side: d["env_ms"] + d["act_ms"] + d["update_ms"] / 2 for side, d in (("r", theirs), ("o", ours))}
+        rows.append(f"| per frame: env + act + update / 2 (ms) | {per_frame['r']:.2f} | {per_frame['o']:.2f} | "
+                    f"{per_frame['r'] / per_frame['o']:.1f}x |")
+        rows.append(f"| frames/s from that sum | {1e3 / per_frame['r']:.0f} | {1e3 / per_frame['o']:.0f} | |")
+    device = common.device_name()
+    body = "\n".join([
+        f"{common.today()}, {device}; `{common.command('reference.py', argv)}` (PyTorch {theirs['torch']}, "
+        f"JAX {jax.__version__}). LAIfO at the paper's sizes (cheetah_run: 84x84x9, batch 256, hidden 1024); "
+        f"mean of {args.calls} updates and {10 * args.calls} acts per side after a warm-up; the reference's "
+        "env on the host CPU with MuJoCo's OpenGL, ours on the device." + (
+            f" The reference's env could not be timed here: {theirs['env_error']}" if "env_error" in theirs else ""), "",
+        "| part | reference (PyTorch) | ours (JAX) | reference / ours |", "|---|---|---|---|", *rows, ""])
+    print(body)
+    common.write_section(common.BENCHMARKS_MD, f"## reference vs ours: {device}", body)
+
+
+if __name__ == "__main__":
+    main()
