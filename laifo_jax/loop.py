@@ -122,8 +122,8 @@ def lane_keys_and_hparams(key: jax.Array, lane_info: list[dict]) -> tuple[jax.Ar
 
 
 # How a device runs its lanes' updates: vmapped into one batched program, or one lane after
-# the other (`lax.map`). Vmapped per-lane conv weights become grouped convolutions, which
-# GPUs run slower than one conv per lane (BENCHMARKS.md); results are the same either way.
+# the other (`lax.map`). Vmapped per-lane conv weights become grouped convolutions: the H200
+# ran 4 vmapped updates at half the speed of 4 separate ones (BENCHMARKS.md). Same results.
 LANE_UPDATES = ("vmap", "map")
 
 
