@@ -261,7 +261,7 @@ def _resumed_run(args, parser):
     from laifo_jax.config import Config
 
     changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every", "video_every",
-                                                                      "quiet", "device")
+                                                                      "lane_updates", "quiet", "device")
                      and getattr(args, a.dest) != a.default)
     if changed:
         flags = ", ".join("--" + c.replace("_", "-") for c in changed)

@@ -29,6 +29,20 @@ def command(script: str, argv) -> str:
     return " ".join(["python", f"benchmarks/{script}", *args])
 
 
+def timeit(fn, *args, n=20):
+    """(mean ms of `n` calls of fn(*args) after one warm-up call, the last output)."""
+    import time
+
+    import jax
+
+    out = jax.block_until_ready(fn(*args))
+    t = time.perf_counter()
+    for _ in range(n):
+        out = fn(*args)
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t) / n * 1e3, out
+
+
 def peak_memory_gb():
     """Peak device memory in GB so far, or None where the backend does not report it."""
     import jax

@@ -107,20 +107,9 @@ def time_ours(calls: int) -> dict:
                                  next_obs=img(ks[3]))
     expert = lj.replay.ExpertTransition(obs=img(ks[4]), next_obs=img(ks[5]), action=None)
     state = lj.init(cfg, ks[6], cfg.obs_shape, A)
-    update = jax.jit(lj.update)
-
-    def timed(fn, *args, n):
-        out = jax.block_until_ready(fn(*args))
-        t0 = time.perf_counter()
-        for _ in range(n):
-            out = fn(*args)
-        jax.block_until_ready(out)
-        return (time.perf_counter() - t0) / n * 1e3
-
-    update_ms = timed(update, state, batch, expert, ks[7], n=calls)
-    obs = img(ks[0])[:1]
+    update_ms, _ = common.timeit(jax.jit(lj.update), state, batch, expert, ks[7], n=calls)
     act = jax.jit(lambda s, o, k: lj.act(s, o, k, 100_000))
-    act_ms = timed(act, state, obs, ks[1], n=10 * calls)
+    act_ms, _ = common.timeit(act, state, img(ks[0])[:1], ks[1], n=10 * calls)
     return {"update_ms": update_ms, "act_ms": act_ms}
 
 

@@ -15,19 +15,11 @@ import argparse
 import time
 
 import common  # first: puts the repository root on sys.path
+from common import timeit
 import jax
 import jax.numpy as jnp
 
 import laifo_jax as lj
-
-
-def timeit(fn, *args, n=20):
-    out = jax.block_until_ready(fn(*args))
-    t = time.perf_counter()
-    for _ in range(n):
-        out = fn(*args)
-    jax.block_until_ready(out)
-    return (time.perf_counter() - t) / n * 1e3, out
 
 
 def main(argv=None):
@@ -66,17 +58,14 @@ def main(argv=None):
     ms, ebatch = timeit(jax.jit(lj.replay.expert_sample, static_argnums=2), expert, jax.random.key(3), cfg.batch_size)
     rows.append(("expert_sample B=256 of 100 x 1000 steps", ms))
 
-    for precision in ("default", "highest"):
+    variants = [("matmul precision default", cfg, "default"), ("matmul precision highest", cfg, "highest"),
+                ("conv_dtype bfloat16: convolutions in bf16", cfg.replace(conv_dtype="bfloat16"), "default")]
+    for name, variant, precision in variants:
         with jax.default_matmul_precision(precision):
-            state = lj.init(cfg, jax.random.key(4), cfg.obs_shape, a_dim)
+            state = lj.init(variant, jax.random.key(4), cfg.obs_shape, a_dim)
             ms, (_, metrics) = timeit(jax.jit(lj.update), state, batch, ebatch, jax.random.key(5))
             assert all(bool(jnp.isfinite(v)) for v in metrics.values()), metrics
-            rows.append((f"update (LAIfO, B=256, matmul precision {precision})", ms))
-    fast = cfg.replace(conv_dtype="bfloat16")
-    state = lj.init(fast, jax.random.key(4), cfg.obs_shape, a_dim)
-    ms, (_, metrics) = timeit(jax.jit(lj.update), state, batch, ebatch, jax.random.key(5))
-    assert all(bool(jnp.isfinite(v)) for v in metrics.values()), metrics
-    rows.append(("update (LAIfO, B=256, conv_dtype bfloat16: convolutions in bf16)", ms))
+            rows.append((f"update (LAIfO, B=256, {name})", ms))
     for k in args.lanes:
         states = jax.vmap(lambda kk: lj.init(cfg, kk, cfg.obs_shape, a_dim))(jax.random.split(jax.random.key(6), k))
         stack = lambda x: jnp.stack([x] * k)

@@ -30,6 +30,16 @@ def _floats(tree):
             if np.issubdtype(np.asarray(x).dtype, np.floating)]
 
 
+def _assert_same_run(a, b) -> None:
+    """Two (TrainState, StepLog, returns) runs: same parameters, metrics and returns."""
+    (ts_a, log_a, ret_a), (ts_b, log_b, ret_b) = a, b
+    for x, y in zip(_floats(ts_a.agent), _floats(ts_b.agent)):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
+    for name in log_a.metrics:
+        np.testing.assert_allclose(log_a.metrics[name], log_b.metrics[name], rtol=1e-4, atol=1e-5, err_msg=name)
+    np.testing.assert_allclose(ret_a, ret_b, rtol=1e-4, atol=1e-5)
+
+
 def compare_one_and_four_devices(expert_path: str) -> None:
     """Run in a process that sees 4 devices: 4 lanes vmapped on one vs mapped on one vs
     sharded over 4."""
@@ -44,23 +54,14 @@ def compare_one_and_four_devices(expert_path: str) -> None:
         ts, log = trainer.train_chunk(ts, expert, 30)  # 60 frames per lane
         returns = trainer.evaluate(ts.agent, jax.random.key(4))
         runs[d, lane_updates] = (ts, jax.device_get(log), np.asarray(returns))
-    (one, log1, ret1), (four, log4, ret4) = runs[1, "vmap"], runs[4, "vmap"]
+    (one, log1, _), (four, _, _) = runs[1, "vmap"], runs[4, "vmap"]
     leaf = jax.tree_util.tree_leaves(four.agent)[0]
     assert len(leaf.sharding.device_set) == 4 and leaf.addressable_shards[0].data.shape[0] == 1
     assert jax.tree_util.tree_leaves(four.env)[0].shape[0] == 4  # each device's own worlds
     assert np.asarray(log1.updated).sum() == 11  # after frames 40, 42, ..., 60
     np.testing.assert_array_equal(np.asarray(one.replay.frames), np.asarray(four.replay.frames))
-    for a, b in zip(_floats(one.agent), _floats(four.agent)):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
-    for name in log1.metrics:
-        np.testing.assert_allclose(log1.metrics[name], log4.metrics[name], rtol=1e-4, atol=1e-5, err_msg=name)
-    np.testing.assert_allclose(ret1, ret4, rtol=1e-4, atol=1e-5)
-    mapped, log_m, ret_m = runs[1, "map"]
-    for a, b in zip(_floats(one.agent), _floats(mapped.agent)):
-        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
-    for name in log1.metrics:
-        np.testing.assert_allclose(log1.metrics[name], log_m.metrics[name], rtol=1e-4, atol=1e-5, err_msg=name)
-    np.testing.assert_allclose(ret1, ret_m, rtol=1e-4, atol=1e-5)
+    _assert_same_run(runs[1, "vmap"], runs[4, "vmap"])
+    _assert_same_run(runs[1, "vmap"], runs[1, "map"])
     print("sharded and mapped runs equal the vmapped run")
 
 
