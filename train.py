@@ -52,7 +52,7 @@ SMALL_SCALE = dict(  # CPU pipeline run, not a result: ~100 updates, each ~1.5 s
 _OWN_FLAGS = {"task_name": "--env", "algo": "--algo", "num_train_frames": "--frames",
               "observation": "--algo"}
 
-def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
+def build_parser(config_cls, algos, tasks, lane_updates) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="cartpole_swingup", help=f"task; one of: {', '.join(tasks)}")
     p.add_argument("--algo", default="laifo", help=f"one of: {', '.join(algos)}")
@@ -69,7 +69,7 @@ def build_parser(config_cls, algos, tasks) -> argparse.ArgumentParser:
                    help="gpu: stop with an error unless JAX sees a GPU (default: whatever JAX sees)")
     p.add_argument("--devices", type=int, default=None, metavar="D",
                    help="split the lanes over D local devices (default: as many as divide the lanes evenly)")
-    p.add_argument("--lane-updates", choices=["vmap", "map"], default=None,
+    p.add_argument("--lane-updates", choices=lane_updates, default=None,
                    help="how each device runs its lanes' updates: vmapped together (default) or one lane "
                         "after the other (lax.map); the results are the same, the speed differs (BENCHMARKS.md)")
     p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
@@ -125,7 +125,7 @@ def main(argv=None):
     from laifo_jax.experts import ensure_expert_data
     from laifo_jax.policy import save_policy
 
-    parser = build_parser(Config, ALGOS, sorted(envs.TASKS))
+    parser = build_parser(Config, ALGOS, sorted(envs.TASKS), loop.LANE_UPDATES)
     args = parser.parse_args(argv)
     if args.device == "gpu" and jax.default_backend() != "gpu":
         raise SystemExit(f"train.py: --device gpu, but JAX sees no GPU (backend {jax.default_backend()!r}, "
