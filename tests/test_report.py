@@ -1,5 +1,7 @@
 """The results report, rebuilt from a tiny fake results folder written by the real RunLog."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -50,6 +52,20 @@ def test_report_normalises_by_the_shipped_experts_measured_return(tmp_path):
     shipped = load_policy(experts.shipped_policy_path("cartpole_swingup")).meta["expert_return_mean"]
     assert report.expert_return("cartpole_swingup") == shipped
     assert f"| {700 / shipped:.2f} |" in report.build(str(tmp_path))
+
+
+def test_report_keeps_lanes_of_different_cards_apart(tmp_path):
+    fake_run(tmp_path, "cpu", "cartpole_swingup", "lail", [[0, 300]], observation="states", augment=False, frame_stack=1)
+    fake_run(tmp_path, "gpu", "cartpole_swingup", "lail", [[0, 700], [0, 800]], observation="states", augment=False,
+             frame_stack=1)
+    path = tmp_path / "gpu" / "config.json"
+    run = json.loads(path.read_text())
+    path.write_text(json.dumps({**run, "device": "GPU: NVIDIA H200"}))
+    rows = [line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cartpole_swingup | dac |")]
+    assert len(rows) == 2
+    gpu, = (r for r in rows if "GPU: NVIDIA H200" in r)
+    cpu, = (r for r in rows if r is not gpu)
+    assert "| 2 | 500 of 1,000 (cut short) | 750 +- 50.0 |" in gpu and "| 1 | 500 of 1,000 (cut short) | 300 +- 0.0 |" in cpu
 
 
 def test_report_survives_a_row_cut_off_by_a_killed_run(tmp_path):
