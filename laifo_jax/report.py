@@ -67,13 +67,14 @@ def read_run(run_dir: str) -> list[Lane]:
                 rows[int(row["lane"])].append((int(row["frame"]), float(row["elapsed_s"]), float(row["eval_return"])))
             except (KeyError, TypeError, ValueError):
                 continue  # a row cut off by a killed run
+    budget = "bc_steps" if config["algo"] == "bc" else "num_train_frames"  # BC logs gradient steps as frames
     lanes = []
     for i, info in enumerate(lane_info):
         if not rows[i]:
             continue
         frames, elapsed, returns = (np.asarray(c) for c in zip(*sorted(rows[i])))
         lanes.append(Lane(run=run_dir, task=config["task_name"], algo=algo_name(config, info), frames=frames,
-                          elapsed_s=elapsed, returns=returns, target_frames=int(config["num_train_frames"]),
+                          elapsed_s=elapsed, returns=returns, target_frames=int(config[budget]),
                           device=run.get("device", "unknown"), started=run.get("started", "")[:10]))
     return lanes
 
@@ -120,6 +121,8 @@ def table(lanes: list[Lane]) -> str:
         reached = min(int(lane.frames[-1]) for lane in group)
         target = max(lane.target_frames for lane in group)
         frames = f"{reached:,}" + ("" if reached >= target else f" of {target:,} (cut short)")
+        if algo == "bc":
+            frames += " gradient steps"
         base = algo.replace("+reward", "")
         paper = RESULTS.get(base, {}).get(task) if "+reward" not in algo else None
         paper_s = f"{_fmt(paper[0])} +- {_fmt(paper[1])}" if paper else "-"

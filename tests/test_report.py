@@ -68,6 +68,12 @@ def test_report_keeps_lanes_of_different_cards_apart(tmp_path):
     assert "| 2 | 500 of 1,000 (cut short) | 750 +- 50.0 |" in gpu and "| 1 | 500 of 1,000 (cut short) | 300 +- 0.0 |" in cpu
 
 
+def test_report_counts_bc_in_gradient_steps(tmp_path):
+    fake_run(tmp_path, "bc", "cup_catch", "bc", [[0, 500, 900]], bc_steps=1000)  # evaluated at steps 0, 500, 1000
+    row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | bc |"))
+    assert "| 1 | 1,000 gradient steps | 900 +- 0.0 |" in row
+
+
 def test_report_survives_a_row_cut_off_by_a_killed_run(tmp_path):
     fake_run(tmp_path, "a", "walker_walk", "laifo", [[0, 100]])
     with open(tmp_path / "a" / "metrics.csv", "a") as f:
