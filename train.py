@@ -70,8 +70,9 @@ def build_parser(config_cls, algos, tasks, lane_updates) -> argparse.ArgumentPar
     p.add_argument("--devices", type=int, default=None, metavar="D",
                    help="split the lanes over D local devices (default: as many as divide the lanes evenly)")
     p.add_argument("--lane-updates", choices=lane_updates, default=None,
-                   help="how each device runs its lanes' updates: vmapped together (default) or one lane "
-                        "after the other (lax.map); the results are the same, the speed differs (BENCHMARKS.md)")
+                   help="how each device runs its lanes' updates: vmapped together or one lane after the other "
+                        "(lax.map); the results are the same, the speed differs (BENCHMARKS.md). Default: map "
+                        "for pixel agents, vmap for state agents")
     p.add_argument("--quiet", action="store_true", help="no progress lines (errors still go to stderr)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR",
                    help="go on with the run in RUN_DIR from its newest checkpoint, with its own settings")
@@ -141,7 +142,7 @@ def main(argv=None):
         config, lane_info, algo, observation, scale = _new_run(args, envs, jax, Config, SWEEPABLE, loop)
         options = {"num_devices": args.devices or loop.default_num_devices(len(lane_info)),
                    "checkpoint_every": config.eval_every_frames if scale == "small" else 0,
-                   "video_every": config.num_train_frames, "lane_updates": "vmap"}
+                   "video_every": config.num_train_frames, "lane_updates": loop.default_lane_updates(config)}
     for name in ("checkpoint_every", "video_every", "lane_updates"):  # flags given now win, also on resume
         if getattr(args, name) is not None:
             options[name] = getattr(args, name)

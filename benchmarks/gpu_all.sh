@@ -4,8 +4,9 @@
 # section of BENCHMARKS.md with the card and date.
 set -u
 export XLA_PYTHON_CLIENT_PREALLOCATE=false  # peak memory = what the run needs
-python benchmarks/training.py --task cheetah_run --lanes 1 4
-python benchmarks/update_step.py
+python benchmarks/training.py --task cheetah_run --lanes 1 4  # lanes' updates by lax.map (the default)
+python benchmarks/training.py --task cheetah_run --lanes 4 --lane-updates vmap
+python benchmarks/update_step.py --lanes 2 4
 python benchmarks/env_steps.py --worlds 1 16 256 1024 --steps 100
 # The reference PyTorch agent against ours, where REFERENCE_DIR names a checkout of it.
 [ -n "${REFERENCE_DIR:-}" ] && python benchmarks/reference.py --reference-dir "$REFERENCE_DIR" --env-frames 500

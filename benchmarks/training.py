@@ -31,7 +31,7 @@ TINY = dict(frame_size=32, batch_size=8, hidden_dim=32, feature_dim=8, seed_fram
             num_expl_steps=20, num_expert_episodes=2, episode_steps=30, num_eval_episodes=2)
 
 
-def one(task: str, k: int, w: int, capacity: int, tiny: bool, devices: int = 1, lane_updates: str = "vmap") -> dict:
+def one(task: str, k: int, w: int, capacity: int, tiny: bool, devices: int = 1, lane_updates: str = "map") -> dict:
     cfg = lj.Config.for_task(task, num_worlds=w, replay_capacity=capacity, **(TINY if tiny else {}))
     trainer = loop.Trainer(cfg, k, num_devices=devices, lane_updates=lane_updates)
     s = cfg.frame_size
@@ -69,8 +69,9 @@ def main(argv=None):
                         "per device)")
     p.add_argument("--devices", nargs="+", type=int, default=[1],
                    help="local devices to split the lanes over (each K runs with each D that divides it)")
-    p.add_argument("--lane-updates", choices=loop.LANE_UPDATES, default="vmap",
-                   help="how each device runs its lanes' updates (Trainer(lane_updates=))")
+    p.add_argument("--lane-updates", choices=loop.LANE_UPDATES, default="map",
+                   help="how each device runs its lanes' updates (Trainer(lane_updates=); map: train.py's "
+                        "default for pixel agents)")
     p.add_argument("--tiny", action="store_true", help="tiny sizes: a CPU smoke test of this script, "
                    "writes nothing")
     p.add_argument("--one", type=int, nargs=2, default=None, help=argparse.SUPPRESS)  # K D
@@ -111,8 +112,8 @@ def main(argv=None):
         "|---|---|---|---|---|---|---|---|---|---|---|", *rows, ""])
     print(body)
     if not args.tiny:
-        how = "" if args.lane_updates == "vmap" else f", lane updates by {args.lane_updates}"
-        common.write_section(common.BENCHMARKS_MD, f"## training loop{how}: {device}", body)
+        common.write_section(common.BENCHMARKS_MD, f"## training loop, lane updates by {args.lane_updates}: {device}",
+                             body)
 
 
 if __name__ == "__main__":

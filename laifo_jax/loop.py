@@ -122,9 +122,15 @@ def lane_keys_and_hparams(key: jax.Array, lane_info: list[dict]) -> tuple[jax.Ar
 
 
 # How a device runs its lanes' updates: vmapped into one batched program, or one lane after
-# the other (`lax.map`). Vmapped per-lane conv weights become grouped convolutions: the H200
-# ran 4 vmapped updates at half the speed of 4 separate ones (BENCHMARKS.md). Same results.
+# the other (`lax.map`). Same results. Vmapped per-lane conv weights become grouped
+# convolutions: the H200 ran 4 vmapped updates at half the speed of 4 separate ones, and the
+# H100 4 vmapped ones at half the speed of 4 by lax.map (BENCHMARKS.md).
 LANE_UPDATES = ("vmap", "map")
+
+
+def default_lane_updates(config: Config) -> str:
+    """lax.map for agents with convolutions (pixels), vmap for the MLP-only state agents."""
+    return "map" if config.observation == "pixels" else "vmap"
 
 
 def _updates_schedule(config: Config) -> tuple[int, int]:
@@ -150,7 +156,8 @@ class Trainer:
     """The jitted pieces of a run of `config` with `num_lanes` lanes on `num_devices`
     local devices (see module doc)."""
 
-    def __init__(self, config: Config, num_lanes: int, num_devices: int = 1, lane_updates: str = "vmap"):
+    def __init__(self, config: Config, num_lanes: int, num_devices: int = 1, lane_updates: Optional[str] = None):
+        lane_updates = default_lane_updates(config) if lane_updates is None else lane_updates
         if lane_updates not in LANE_UPDATES:
             raise ValueError(f"lane_updates={lane_updates!r}; use one of {', '.join(LANE_UPDATES)}.")
         if config.task_name not in envs.TASKS:

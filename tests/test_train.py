@@ -116,7 +116,7 @@ def check_run_directory(out, rows, saved):
     assert checkpoint.frames_saved(str(out)) == [80, 120]  # the newest two are kept
     assert saved["packages"]["jax"] == jax.__version__ and saved["packages"]["mujoco"]
     assert saved["run_options"] == {"num_devices": 1, "checkpoint_every": 40, "video_every": 120,
-                                    "lane_updates": "vmap"}
+                                    "lane_updates": "map"}  # the default for pixel agents
 
 
 def test_refuses_to_overwrite_a_run(tmp_path, expert_file):
