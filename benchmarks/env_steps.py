@@ -6,7 +6,8 @@
 Each measurement runs `--steps` env steps with uniform random actions inside one
 jitted `lax.scan` (the shape the training loop has), after a warm-up call that
 compiles it and Warp's kernels. frames/s = worlds * steps / seconds. The table is
-printed and written into BENCHMARKS.md under a heading naming the device.
+printed and written into BENCHMARKS.md under a heading naming the device after every
+measurement, so a run stopped by a time limit keeps what it measured ("-": not reached).
 """
 
 import argparse
@@ -46,21 +47,20 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     device = common.device_name()
-    rows = []
+    cells = {task: ["-"] * len(args.worlds) for task in args.tasks}
     for task in args.tasks:
-        cells = []
-        for n in args.worlds:
+        for i, n in enumerate(args.worlds):
             fps = measure(task, n, args.steps)
             print(f"{task:16s} N={n:5d}  {fps:10.1f} frames/s", flush=True)
-            cells.append(f"{fps:,.0f}")
-        rows.append(f"| {task} | " + " | ".join(cells) + " |")
-    body = "\n".join([
-        f"{common.today()}, {device}; `{common.command('env_steps.py', argv)}`. frames/s (physics + 84x84 render + stack),",
-        f"{args.steps} steps in one jitted scan after a warm-up.", "",
-        "| task | " + " | ".join(f"N={n}" for n in args.worlds) + " |",
-        "|---|" + "---|" * len(args.worlds), *rows, ""])
+            cells[task][i] = f"{fps:,.0f}"
+            body = "\n".join([
+                f"{common.today()}, {device}; `{common.command('env_steps.py', argv)}`. frames/s (physics + 84x84 "
+                f"render + stack), {args.steps} steps in one jitted scan after a warm-up.", "",
+                "| task | " + " | ".join(f"N={n}" for n in args.worlds) + " |",
+                "|---|" + "---|" * len(args.worlds), *(f"| {t} | " + " | ".join(c) + " |" for t, c in cells.items()),
+                ""])
+            common.write_section(args.output, f"## envs: {device}", body)
     print(body)
-    common.write_section(args.output, f"## envs: {device}", body)
 
 
 if __name__ == "__main__":
