@@ -81,6 +81,9 @@ def test_lanes_must_split_evenly_over_the_devices():
     with pytest.raises(ValueError, match="use one of vmap, map"):
         loop.Trainer(cfg, 4, lane_updates="scan")
     assert loop.default_num_devices(3) == 1  # this process sees one device
+    # lax.map for agents with convolutions, vmap for the MLP-only state agents (BENCHMARKS.md)
+    assert loop.default_lane_updates(cfg) == "map"
+    assert loop.default_lane_updates(cfg.replace(observation="states", augment=False, frame_stack=1)) == "vmap"
 
 
 def test_a_worlds_episodes_come_from_its_own_key_alone():
