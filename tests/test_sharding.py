@@ -3,8 +3,8 @@
 The CPU stands in for a multi-GPU host: a subprocess starts JAX with
 XLA_FLAGS=--xla_force_host_platform_device_count=4 and trains 4 LAIfO lanes from pixels
 once on one device (vmapped), once on one device with the lanes' updates one after the
-other (`lane_updates="map"`) and once sharded over 4 devices (one lane, its worlds and
-its renderer per device). All must end with the same parameters, metrics and returns.
+other (`lane_updates="map"`) and sharded over 4 devices both ways (one lane, its worlds
+and its renderer per device). All must end with the same parameters, metrics and returns.
 """
 
 import os
@@ -42,13 +42,13 @@ def _assert_same_run(a, b) -> None:
 
 def compare_one_and_four_devices(expert_path: str) -> None:
     """Run in a process that sees 4 devices: 4 lanes vmapped on one vs mapped on one vs
-    sharded over 4."""
+    sharded over 4 (vmapped and mapped)."""
     assert len(jax.devices()) == 4, jax.devices()
     cfg = lj.Config.for_task(TASK, **CONFIG)
     expert = loop.load_expert_buffer(cfg, expert_path)
     keys, hparams = loop.lane_keys_and_hparams(jax.random.key(3), loop.lanes(4))
     runs = {}
-    for d, lane_updates in ((1, "vmap"), (1, "map"), (4, "vmap")):
+    for d, lane_updates in ((1, "vmap"), (1, "map"), (4, "vmap"), (4, "map")):  # (D, map): pixels' default
         trainer = loop.Trainer(cfg, 4, num_devices=d, lane_updates=lane_updates)
         ts = trainer.init(keys, hparams)
         ts, log = trainer.train_chunk(ts, expert, 30)  # 60 frames per lane
@@ -62,6 +62,7 @@ def compare_one_and_four_devices(expert_path: str) -> None:
     np.testing.assert_array_equal(np.asarray(one.replay.frames), np.asarray(four.replay.frames))
     _assert_same_run(runs[1, "vmap"], runs[4, "vmap"])
     _assert_same_run(runs[1, "vmap"], runs[1, "map"])
+    _assert_same_run(runs[1, "vmap"], runs[4, "map"])
     print("sharded and mapped runs equal the vmapped run")
 
 
