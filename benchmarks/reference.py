@@ -133,8 +133,7 @@ def reference_env_frame_ms(frames: int) -> float:
 
 
 def our_env_frame_ms(frames: int) -> float:
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    from env_steps import measure
+    from env_steps import measure  # a sibling script: benchmarks/ is on sys.path as for `import common`
 
     return 1e3 / measure("cheetah_run", 1, frames)
 
