@@ -13,7 +13,9 @@ a warm-up, against the same parts of ours (`laifo_jax.update` and `laifo_jax.act
   the device inside the loop, so ours is timed as a jitted call on a device array;
 - with `--env-frames`, one frame of the reference's env: dm_control stepped on the CPU
   and rendered 84x84 by MuJoCo's OpenGL (MUJOCO_GL, default egl), and one frame of
-  ours (1 world, physics + ray-traced render + stack, in a jitted scan).
+  ours (1 world, physics + ray-traced render + stack, in a jitted scan). On a host
+  without a GL library the reference's frame is timed without its render: its cost is
+  then a lower bound, and so is the ratio (ours keeps its render).
 Each side runs in its own process (PyTorch and XLA each load their own CUDA libraries).
 Per-frame cost = env frame + act + update / 2 (one update every 2 frames) for both
 sides, the same sum; the ratio is the reference's over ours. Writes the table into
@@ -113,22 +115,23 @@ def time_ours(calls: int) -> dict:
     return {"update_ms": update_ms, "act_ms": act_ms}
 
 
-def reference_env_frame_ms(frames: int) -> float:
+def reference_env_frame_ms(frames: int, render: bool = True) -> float:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from dm_control import suite
 
     env = suite.load("cheetah", "run", task_kwargs={"random": 0})
     rng = np.random.default_rng(0)
     shape = env.action_spec().shape
+    draw = (lambda: env.physics.render(84, 84, camera_id=0)) if render else (lambda: None)
     env.reset()
     for _ in range(20):
         env.step(rng.uniform(-1, 1, shape))
-        env.physics.render(84, 84, camera_id=0)
+        draw()
     t0 = time.perf_counter()
     for _ in range(frames):
         if env.step(rng.uniform(-1, 1, shape)).last():
             env.reset()
-        env.physics.render(84, 84, camera_id=0)
+        draw()
     return (time.perf_counter() - t0) / frames * 1e3
 
 
@@ -138,13 +141,26 @@ def our_env_frame_ms(frames: int) -> float:
     return 1e3 / measure("cheetah_run", 1, frames)
 
 
+def _side(args, side: str, **env) -> dict:
+    """Run one side of the comparison in a process of its own; its RESULT line as a dict."""
+    cmd = [sys.executable, __file__, "--reference-dir", args.reference_dir, "--calls", str(args.calls),
+           "--env-frames", str(args.env_frames), "--side", side]
+    done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **env})
+    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
+    if done.returncode or not lines:
+        raise SystemExit(f"reference.py: the {side} side failed (exit {done.returncode}):\n"
+                         f"{done.stdout[-2000:]}\n{done.stderr[-4000:]}")
+    return json.loads(lines[-1][len("RESULT "):])
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--reference-dir", required=True,
                    help="a checkout of VittorioGiammarino/AIL_from_visual_obs (holds agents/drail.py)")
     p.add_argument("--calls", type=int, default=50, help="timed updates per side (act: 10x as many)")
     p.add_argument("--env-frames", type=int, default=0, help="also time this many env frames per side (0: not)")
-    p.add_argument("--side", choices=["reference", "ours"], default=None, help=argparse.SUPPRESS)
+    p.add_argument("--side", choices=["reference", "reference-physics", "ours"], default=None,
+                   help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if not os.path.isfile(os.path.join(args.reference_dir, "agents", "drail.py")):
         raise SystemExit(f"reference.py: {args.reference_dir!r} has no agents/drail.py; pass a checkout of "
@@ -152,10 +168,16 @@ def main(argv=None):
     if args.side is not None:  # one side, in this process
         if args.side == "reference":
             out = time_reference(args.reference_dir, args.calls)
-            try:  # MuJoCo's OpenGL needs a GL library (EGL, OSMesa) that a machine may not have
-                out.update(env_ms=reference_env_frame_ms(args.env_frames) if args.env_frames else None)
-            except Exception as e:  # noqa: BLE001 (any GL failure: report it, keep the update figures)
-                out.update(env_ms=None, env_error=f"{type(e).__name__}: {e}"[:300])
+            if args.env_frames:
+                try:  # MuJoCo's OpenGL needs a GL library (EGL, OSMesa) that a machine may not have
+                    out.update(env_ms=reference_env_frame_ms(args.env_frames), env_rendered=True)
+                except Exception as e:  # noqa: BLE001 (any GL failure: say which, time the physics alone)
+                    out.update(env_ms=_side(args, "reference-physics", MUJOCO_GL="disable")["env_ms"],
+                               env_rendered=False, env_error=f"{type(e).__name__}: {e}"[:300])
+            else:
+                out.update(env_ms=None)
+        elif args.side == "reference-physics":  # dm_control picks its GL at import: a process without one
+            out = {"env_ms": reference_env_frame_ms(args.env_frames, render=False)}
         else:
             out = time_ours(args.calls)
             out.update(env_ms=our_env_frame_ms(args.env_frames) if args.env_frames else None)
@@ -163,33 +185,33 @@ def main(argv=None):
         return
     sides = {}
     for side in ("reference", "ours"):
-        cmd = [sys.executable, __file__, "--reference-dir", args.reference_dir, "--calls", str(args.calls),
-               "--env-frames", str(args.env_frames), "--side", side]
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
-        if done.returncode or not lines:
-            raise SystemExit(f"reference.py: the {side} side failed (exit {done.returncode}):\n"
-                             f"{done.stdout[-2000:]}\n{done.stderr[-4000:]}")
-        sides[side] = json.loads(lines[-1][len("RESULT "):])
+        sides[side] = _side(args, side)
         print(side, sides[side], flush=True)
     theirs, ours = sides["reference"], sides["ours"]
     parts = [("update, batch 256 (ms)", "update_ms"), ("act, one stack (ms)", "act_ms")]
-    env_timed = bool(args.env_frames) and theirs["env_ms"] is not None
+    env_timed = bool(args.env_frames)
+    rendered = theirs.get("env_rendered", False)
+    bound = "" if rendered else " (reference: at least)"
     if env_timed:
-        parts.append(("env frame, 1 world: physics + 84x84 render (ms)", "env_ms"))
+        parts.append(("env frame, 1 world: physics + 84x84 render (ms)" if rendered else
+                      "env frame, 1 world: physics + 84x84 render (ms; reference: physics only, no GL here)",
+                      "env_ms"))
     rows = [f"| {name} | {theirs[k]:.2f} | {ours[k]:.2f} | {theirs[k] / ours[k]:.1f}x |" for name, k in parts]
     if env_timed:
         per_frame = {side: d["env_ms"] + d["act_ms"] + d["update_ms"] / 2 for side, d in (("r", theirs), ("o", ours))}
-        rows.append(f"| per frame: env + act + update / 2 (ms) | {per_frame['r']:.2f} | {per_frame['o']:.2f} | "
-                    f"{per_frame['r'] / per_frame['o']:.1f}x |")
-        rows.append(f"| frames/s from that sum | {1e3 / per_frame['r']:.0f} | {1e3 / per_frame['o']:.0f} | |")
+        rows.append(f"| per frame: env + act + update / 2 (ms){bound} | {per_frame['r']:.2f} | "
+                    f"{per_frame['o']:.2f} | {per_frame['r'] / per_frame['o']:.1f}x |")
+        rows.append(f"| frames/s from that sum{' (reference: at most)' if not rendered else ''} | "
+                    f"{1e3 / per_frame['r']:.0f} | {1e3 / per_frame['o']:.0f} | |")
     device = common.device_name()
     body = "\n".join([
         f"{common.today()}, {device}; `{common.command('reference.py', argv)}` (PyTorch {theirs['torch']}, "
         f"JAX {jax.__version__}). LAIfO at the paper's sizes (cheetah_run: 84x84x9, batch 256, hidden 1024); "
         f"mean of {args.calls} updates and {10 * args.calls} acts per side after a warm-up; the reference's "
         "env on the host CPU with MuJoCo's OpenGL, ours on the device." + (
-            f" The reference's env could not be timed here: {theirs['env_error']}" if "env_error" in theirs else ""), "",
+            f" The reference's env could not render here ({theirs['env_error']}), so its frame is timed "
+            "without the render: its per-frame cost is a lower bound, and so is the ratio."
+            if "env_error" in theirs else ""), "",
         "| part | reference (PyTorch) | ours (JAX) | reference / ours |", "|---|---|---|---|", *rows, ""])
     print(body)
     common.write_section(common.BENCHMARKS_MD, f"## reference vs ours: {device}", body)
