@@ -47,21 +47,18 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     device = common.device_name()
+    head = [f"{common.today()}, {device}; `{common.command('env_steps.py', argv)}`. frames/s (physics + 84x84 "
+            f"render + stack), {args.steps} steps in one jitted scan after a warm-up.", "",
+            "| task | " + " | ".join(f"N={n}" for n in args.worlds) + " |", "|---|" + "---|" * len(args.worlds)]
     cells = {task: ["-"] * len(args.worlds) for task in args.tasks}
+    body = lambda: "\n".join([*head, *(f"| {t} | " + " | ".join(c) + " |" for t, c in cells.items()), ""])
     for task in args.tasks:
         for i, n in enumerate(args.worlds):
             fps = measure(task, n, args.steps)
             print(f"{task:16s} N={n:5d}  {fps:10.1f} frames/s", flush=True)
             cells[task][i] = f"{fps:,.0f}"
-            body = "\n".join([
-                f"{common.today()}, {device}; `{common.command('env_steps.py', argv)}`. frames/s (physics + 84x84 "
-                f"render + stack), {args.steps} steps in one jitted scan after a warm-up.", "",
-                "| task | " + " | ".join(f"N={n}" for n in args.worlds) + " |",
-                "|---|" + "---|" * len(args.worlds), *(f"| {t} | " + " | ".join(c) + " |" for t, c in cells.items()),
-                ""])
-            common.write_section(args.output, f"## envs: {device}", body)
-    print(body)
-
+            common.write_section(args.output, f"## envs: {device}", body())
+    print(body())
 
 if __name__ == "__main__":
     main()
