@@ -8,7 +8,7 @@ name, with "_no_gp" for a zero gradient penalty and "+reward" for the RL+V-IfO
 objective), over every run of that pair, so seeds may come from several runs. Writes
 `results/README.md` (final return mean +- std over lanes next to the paper's value,
 return normalised by the expert, frames and wall-clock to 75% of the expert return, card
-and date) and `results/plots/TASK.png` (return vs frames and vs wall-clock, mean and
+and date; each run's exact command below the table) and `results/plots/TASK.png` (return vs frames and vs wall-clock, mean and
 min-max over lanes).
 """
 
@@ -77,6 +77,18 @@ def read_run(run_dir: str) -> list[Lane]:
                           elapsed_s=elapsed, returns=returns, target_frames=int(config[budget]),
                           device=run.get("device", "unknown"), started=run.get("started", "")[:10]))
     return lanes
+
+
+def run_line(run_dir: str, root: str) -> str:
+    """A run's entry in the README: its folder and the exact command that made it, so a
+    departure from the paper's protocol (a smaller network, fewer evaluation episodes) shows."""
+    name = f"`{os.path.relpath(run_dir, root)}`"
+    try:
+        with open(os.path.join(run_dir, "command.txt")) as f:
+            command = f.read().strip()
+    except FileNotFoundError:
+        return f"- {name}"
+    return f"- {name}: `{command}`"
 
 
 def find_runs(root: str) -> list[str]:
@@ -211,7 +223,7 @@ def build(root: str) -> str:
         "## Learning curves", "",
         *[f"![{os.path.basename(p)[:-4]}](plots/{os.path.basename(p)})" for p in plots], "",
         "## Runs", "",
-        *[f"- `{os.path.relpath(r, root)}`" for r in runs], ""])
+        *[run_line(r, root) for r in runs], ""])
     write_text_atomic(os.path.join(root, "README.md"), body)
     return body
 

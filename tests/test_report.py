@@ -44,6 +44,7 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
     assert "971 +- 3.9" in rows[("cup_catch", "dacfo")] and "859 +- 143" in rows[("cup_catch", "dacfo_no_gp")]
     assert (tmp_path / "plots" / "cartpole_swingup.png").stat().st_size > 1000
     assert (tmp_path / "plots" / "cup_catch.png").exists()
+    assert "- `a`: `python train.py ...`" in body  # each run with its command
     assert (tmp_path / "README.md").read_text() == body
 
 
