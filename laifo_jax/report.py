@@ -8,8 +8,8 @@ name, with "_no_gp" for a zero gradient penalty and "+reward" for the RL+V-IfO
 objective), over every run of that pair, so seeds may come from several runs. Writes
 `results/README.md` (final return mean +- std over lanes next to the paper's value,
 return normalised by the expert, frames and wall-clock to 75% of the expert return, card
-and date; each run's exact command below the table) and `results/plots/TASK.png` (return vs frames and vs wall-clock, mean and
-min-max over lanes).
+and date; each run's exact commands below the table) and `results/plots/TASK.png` (return
+vs frames and vs wall-clock, mean and min-max over lanes).
 """
 
 from __future__ import annotations
@@ -80,15 +80,16 @@ def read_run(run_dir: str) -> list[Lane]:
 
 
 def run_line(run_dir: str, root: str) -> str:
-    """A run's entry in the README: its folder and the exact command that made it, so a
-    departure from the paper's protocol (a smaller network, fewer evaluation episodes) shows."""
+    """A run's entry in the README: its folder and the exact commands that made it (a resumed
+    run's command.txt has a line per resume), so a departure from the paper's protocol (a
+    smaller network, fewer evaluation episodes) shows."""
     name = f"`{os.path.relpath(run_dir, root)}`"
     try:
         with open(os.path.join(run_dir, "command.txt")) as f:
-            command = f.read().strip()
+            commands = [line.strip() for line in f if line.strip()]
     except FileNotFoundError:
         return f"- {name}"
-    return f"- {name}: `{command}`"
+    return f"- {name}: " + "; ".join(f"`{c}`" for c in commands)
 
 
 def find_runs(root: str) -> list[str]:

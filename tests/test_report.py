@@ -48,6 +48,14 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
     assert (tmp_path / "README.md").read_text() == body
 
 
+def test_report_lists_a_resumed_runs_commands_on_its_line(tmp_path):
+    fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700]])
+    with open(tmp_path / "a" / "command.txt", "a") as f:  # the line RunLog.keep_until appends
+        f.write("# resumed from frame 500: python train.py --resume a\n")
+    body = report.build(str(tmp_path))
+    assert "- `a`: `python train.py ...`; `# resumed from frame 500: python train.py --resume a`\n" in body
+
+
 def test_report_normalises_by_the_shipped_experts_measured_return(tmp_path):
     fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700]])
     shipped = load_policy(experts.shipped_policy_path("cartpole_swingup")).meta["expert_return_mean"]
