@@ -51,14 +51,18 @@ def main(argv=None):
             f"render + stack), {args.steps} steps in one jitted scan after a warm-up.", "",
             "| task | " + " | ".join(f"N={n}" for n in args.worlds) + " |", "|---|" + "---|" * len(args.worlds)]
     cells = {task: ["-"] * len(args.worlds) for task in args.tasks}
-    body = lambda: "\n".join([*head, *(f"| {t} | " + " | ".join(c) + " |" for t, c in cells.items()), ""])
+
+    def section() -> str:  # the fixed head, then the rows measured so far
+        return "\n".join([*head, *(f"| {t} | " + " | ".join(c) + " |" for t, c in cells.items()), ""])
+
     for task in args.tasks:
         for i, n in enumerate(args.worlds):
             fps = measure(task, n, args.steps)
             print(f"{task:16s} N={n:5d}  {fps:10.1f} frames/s", flush=True)
             cells[task][i] = f"{fps:,.0f}"
-            common.write_section(args.output, f"## envs: {device}", body())
-    print(body())
+            common.write_section(args.output, f"## envs: {device}", section())
+    print(section())
+
 
 if __name__ == "__main__":
     main()
