@@ -158,7 +158,8 @@ def main(argv=None):
     try:
         trainer = loop.Trainer(config, len(lane_info), num_devices=num_devices,
                                lane_updates=options["lane_updates"])
-        trainer.check_memory()  # before anything is allocated or rendered
+        if algo != "bc":  # BC trains offline on the expert buffer: no replay to allocate
+            trainer.check_memory()  # before anything is allocated or rendered
     except (MemoryError, ValueError) as e:
         raise SystemExit(f"train.py: {e}")
 

@@ -58,7 +58,8 @@ def test_bc_needs_expert_actions():
 def test_tiny_bc_run_through_train_py(tmp_path, expert_file):  # noqa: F811
     out = tmp_path / "bc"
     train.main(["--env", TASK, "--algo", "bc", "--num-seeds", "2", "--bc-steps", "20", "--expert", str(expert_file),
-                "--out-dir", str(out), *TINY])
+                "--out-dir", str(out), *TINY,
+                "--replay-capacity", "100000000000"])  # BC has no replay: a capacity no device fits is no error
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     assert sorted({int(r["frame"]) for r in rows}) == list(range(0, 21, 2))
     last = [r for r in rows if r["frame"] == "20"]
