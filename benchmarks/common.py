@@ -58,7 +58,7 @@ def write_section(path: pathlib.Path, heading: str, body: str) -> None:
     out, skipping, replaced = [], False, False
     for line in text.splitlines():
         if line == heading:
-            out += [heading, *body.rstrip("\n").splitlines()]
+            out += [heading, *body.rstrip("\n").splitlines(), ""]  # the blank line before the next section
             skipping = replaced = True
             continue
         if skipping and line.startswith("## "):

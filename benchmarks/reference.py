@@ -196,7 +196,9 @@ def main(argv=None):
         parts.append(("env frame, 1 world: physics + 84x84 render (ms)" if rendered else
                       "env frame, 1 world: physics + 84x84 render (ms; reference: physics only, no GL here)",
                       "env_ms"))
-    rows = [f"| {name} | {theirs[k]:.2f} | {ours[k]:.2f} | {theirs[k] / ours[k]:.1f}x |" for name, k in parts]
+    # Without GL the reference's env frame is physics only, ours physics + render: no ratio.
+    rows = [f"| {name} | {theirs[k]:.2f} | {ours[k]:.2f} | "
+            f"{'-' if k == 'env_ms' and not rendered else f'{theirs[k] / ours[k]:.1f}x'} |" for name, k in parts]
     if env_timed:
         per_frame = {side: d["env_ms"] + d["act_ms"] + d["update_ms"] / 2 for side, d in (("r", theirs), ("o", ours))}
         rows.append(f"| per frame: env + act + update / 2 (ms){bound} | {per_frame['r']:.2f} | "
