@@ -37,7 +37,8 @@ def device_description() -> str:
             cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
     except OSError:
         pass
-    return f"CPU: {cpu}, {jax.local_device_count()} JAX device(s), {len(os.sched_getaffinity(0))} cores"
+    n = jax.local_device_count()
+    return f"CPU: {cpu}, {n} JAX device{'' if n == 1 else 's'}, {len(os.sched_getaffinity(0))} cores"
 
 
 # What a run's numbers depend on; recorded in every run's config.json.
