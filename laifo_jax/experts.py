@@ -21,9 +21,11 @@ import argparse
 import csv
 import datetime
 import glob
+import hashlib
 import json
 import os
 import pathlib
+import zipfile
 from typing import Callable, Optional
 
 import jax
@@ -46,15 +48,38 @@ def shipped_tasks() -> list[str]:
     return sorted(p.stem for p in SHIPPED_DIR.glob("*.npz"))
 
 
+def _shipped_label(source: pathlib.Path) -> str:
+    """What expert data rendered from a shipped expert records as its policy: the file's
+    name and digest, so that a cache made from an earlier shipped expert can be told apart."""
+    return f"shipped expert {source.name} (sha256 {hashlib.sha256(source.read_bytes()).hexdigest()[:12]})"
+
+
+def _note_if_rendered_from_another_expert(path: str, source: pathlib.Path,
+                                          progress: Callable[[str], None]) -> None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            made_by = str(z["policy"]) if "policy" in z.files else ""
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
+        return  # a corrupt file is for load_expert_data to report
+    current = _shipped_label(source)
+    if made_by.startswith(f"shipped expert {source.name}") and made_by != current:
+        progress(f"note: {path} was rendered from {made_by}, not from the package's {current} "
+                 f"(return {load_policy(source).meta['expert_return_mean']:.1f}). The file is used as it is; "
+                 "delete it to render the videos from the current expert.")
+
+
 def ensure_expert_data(config: Config, path: str, progress: Callable[[str], None] = print) -> bool:
     """Render `config.num_expert_episodes` episodes of the shipped expert into `path` if no
-    file is there (True if it rendered). Never touches an existing file."""
+    file is there (True if it rendered). Never touches an existing file; says so when it
+    was rendered from another version of the shipped expert than the package's."""
     from laifo_jax.rollout import rollout, saved_policy
 
-    if os.path.exists(path):
-        return False
     task = config.task_name
     source = shipped_policy_path(task)
+    if os.path.exists(path):
+        if source.exists():
+            _note_if_rendered_from_another_expert(path, source, progress)
+        return False
     if not source.exists():
         raise ExpertDataNotFound(
             f"no expert data at {path!r}, and no shipped expert for {task!r} to render it from "
@@ -64,7 +89,7 @@ def ensure_expert_data(config: Config, path: str, progress: Callable[[str], None
     progress(f"rendering {e} expert episodes of {t} steps at {config.frame_size}x{config.frame_size} "
              f"from the shipped expert {source} into {path} (once; later runs reuse it)")
     data = rollout(task, saved_policy(source, task), e, jax.random.key(0), t, config.frame_size,
-                   policy_name=f"shipped expert {source.name}", progress=progress)
+                   policy_name=_shipped_label(source), progress=progress)
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     save_expert_data(path, data)
     progress(f"wrote {path}: expert return {data.returns.mean():.1f} +- {data.returns.std():.1f}")

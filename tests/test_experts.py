@@ -105,10 +105,17 @@ def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, t
     assert any(f"rollout {TASK}: step 30/30 of 2 episodes" in line for line in lines)
     data = load_expert_data(path, task=TASK, frame_size=32)
     assert data.num_episodes == 2 and data.episode_steps == 30
-    assert data.policy == f"shipped expert {TASK}.npz" and data.code_version.startswith("laifo-jax")
+    assert data.policy.startswith(f"shipped expert {TASK}.npz (sha256 ") and data.code_version.startswith("laifo-jax")
     before = os.stat(path).st_mtime_ns
-    assert not experts.ensure_expert_data(cfg, path, progress=quiet)
+    lines = []
+    assert not experts.ensure_expert_data(cfg, path, progress=lines.append)
+    assert os.stat(path).st_mtime_ns == before and lines == []
+    # a newer shipped expert: the cache is kept as it is, and the user is told
+    policy = load_policy(shipped / f"{TASK}.npz")
+    policy.save(shipped / f"{TASK}.npz", expert_return_mean=123.0)
+    assert not experts.ensure_expert_data(cfg, path, progress=lines.append)
     assert os.stat(path).st_mtime_ns == before
+    assert len(lines) == 1 and f"was rendered from {data.policy}, not from the package's shipped" in lines[0] and "return 123.0" in lines[0]
     with pytest.raises(ExpertDataNotFound, match="no shipped expert for 'walker_walk'.*--algo expert"):
         experts.ensure_expert_data(cfg.replace(task_name="walker_walk"), str(tmp_path / "w.npz"), progress=quiet)
 
