@@ -50,7 +50,7 @@ def shipped_tasks() -> list[str]:
 
 def _shipped_label(source: pathlib.Path) -> str:
     """What expert data rendered from a shipped expert records as its policy: the file's
-    name and digest, so that a cache made from an earlier shipped expert can be told apart."""
+    name and digest, so that a cache made from another version of it can be told apart."""
     return f"shipped expert {source.name} (sha256 {hashlib.sha256(source.read_bytes()).hexdigest()[:12]})"
 
 

@@ -115,7 +115,8 @@ def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, t
     policy.save(shipped / f"{TASK}.npz", expert_return_mean=123.0)
     assert not experts.ensure_expert_data(cfg, path, progress=lines.append)
     assert os.stat(path).st_mtime_ns == before
-    assert len(lines) == 1 and f"was rendered from {data.policy}, not from the package's shipped" in lines[0] and "return 123.0" in lines[0]
+    assert len(lines) == 1 and "return 123.0" in lines[0]
+    assert f"was rendered from {data.policy}, not from the package's shipped" in lines[0]
     with pytest.raises(ExpertDataNotFound, match="no shipped expert for 'walker_walk'.*--algo expert"):
         experts.ensure_expert_data(cfg.replace(task_name="walker_walk"), str(tmp_path / "w.npz"), progress=quiet)
 
