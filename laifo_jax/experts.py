@@ -25,7 +25,6 @@ import hashlib
 import json
 import os
 import pathlib
-import zipfile
 from typing import Callable, Optional
 
 import jax
@@ -54,15 +53,15 @@ def _shipped_label(source: pathlib.Path) -> str:
     return f"shipped expert {source.name} (sha256 {hashlib.sha256(source.read_bytes()).hexdigest()[:12]})"
 
 
-def _note_if_rendered_from_another_expert(path: str, source: pathlib.Path,
-                                          progress: Callable[[str], None]) -> None:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            made_by = str(z["policy"]) if "policy" in z.files else ""
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile):
-        return  # a corrupt file is for load_expert_data to report
+def note_if_rendered_from_another_expert(made_by: str, path: str, task: str,
+                                         progress: Callable[[str], None]) -> None:
+    """Say so when expert data (its recorded policy `made_by`) was rendered from another
+    version of `task`'s shipped expert than the package's."""
+    source = shipped_policy_path(task)
+    if not made_by.startswith(f"shipped expert {source.name}") or not source.exists():
+        return
     current = _shipped_label(source)
-    if made_by.startswith(f"shipped expert {source.name}") and made_by != current:
+    if made_by != current:
         progress(f"note: {path} was rendered from {made_by}, not from the package's {current} "
                  f"(return {load_policy(source).meta['expert_return_mean']:.1f}). The file is used as it is; "
                  "delete it to render the videos from the current expert.")
@@ -70,16 +69,13 @@ def _note_if_rendered_from_another_expert(path: str, source: pathlib.Path,
 
 def ensure_expert_data(config: Config, path: str, progress: Callable[[str], None] = print) -> bool:
     """Render `config.num_expert_episodes` episodes of the shipped expert into `path` if no
-    file is there (True if it rendered). Never touches an existing file; says so when it
-    was rendered from another version of the shipped expert than the package's."""
+    file is there (True if it rendered). Never touches an existing file."""
     from laifo_jax.rollout import rollout, saved_policy
 
+    if os.path.exists(path):
+        return False
     task = config.task_name
     source = shipped_policy_path(task)
-    if os.path.exists(path):
-        if source.exists():
-            _note_if_rendered_from_another_expert(path, source, progress)
-        return False
     if not source.exists():
         raise ExpertDataNotFound(
             f"no expert data at {path!r}, and no shipped expert for {task!r} to render it from "

@@ -658,6 +658,7 @@ def load_expert_buffer(config: Config, path: str, progress: Callable[[str], None
     """The first `num_expert_episodes` episodes of an expert file, on the device: frames
     (observation="pixels") or states, with actions for algo="lail"."""
     from laifo_jax.expert_data import ExpertDataError, load_expert_data
+    from laifo_jax.experts import note_if_rendered_from_another_expert
 
     pixels = config.observation == "pixels"
     data = load_expert_data(path, task=config.task_name, frame_size=config.frame_size if pixels else None,
@@ -671,6 +672,8 @@ def load_expert_buffer(config: Config, path: str, progress: Callable[[str], None
     if data.policy == "random" and progress is not None:
         progress(f"WARNING: {path} holds random-policy episodes, not an expert's: fine to test the "
                  "pipeline, meaningless as imitation results.")
+    if progress is not None:
+        note_if_rendered_from_another_expert(data.policy, path, config.task_name, progress)
     e = min(config.num_expert_episodes, data.num_episodes)
     actions = None if data.actions is None or config.algo not in NEEDS_EXPERT_ACTIONS else data.actions[:e]
     observations = data.frames[:e] if pixels else data.states[:e]

@@ -11,7 +11,7 @@ import pytest
 
 import envs
 import train
-from laifo_jax import experts, rollout
+from laifo_jax import experts, loop, rollout
 from laifo_jax.config import Config
 from laifo_jax.expert_data import ExpertDataNotFound, load_expert_data
 from laifo_jax.policy import load_policy
@@ -109,11 +109,13 @@ def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, t
     before = os.stat(path).st_mtime_ns
     lines = []
     assert not experts.ensure_expert_data(cfg, path, progress=lines.append)
+    loop.load_expert_buffer(cfg, path, progress=lines.append)
     assert os.stat(path).st_mtime_ns == before and lines == []
-    # a newer shipped expert: the cache is kept as it is, and the user is told
+    # a newer shipped expert: the cache is kept as it is, and the user is told when it is loaded
     policy = load_policy(shipped / f"{TASK}.npz")
     policy.save(shipped / f"{TASK}.npz", expert_return_mean=123.0)
     assert not experts.ensure_expert_data(cfg, path, progress=lines.append)
+    loop.load_expert_buffer(cfg, path, progress=lines.append)
     assert os.stat(path).st_mtime_ns == before
     assert len(lines) == 1 and "return 123.0" in lines[0]
     assert f"was rendered from {data.policy}, not from the package's shipped" in lines[0]
