@@ -62,6 +62,8 @@ def note_if_rendered_from_another_expert(made_by: str, path: str, task: str,
         return
     current = _shipped_label(source)
     if made_by != current:
+        if "sha256" not in made_by:  # rendered before the label carried a digest
+            made_by = f"a version of {made_by} that recorded no digest"
         progress(f"note: {path} was rendered from {made_by}, not from the package's {current} "
                  f"(return {load_policy(source).meta['expert_return_mean']:.1f}). The file is used as it is; "
                  "delete it to render the videos from the current expert.")

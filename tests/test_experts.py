@@ -119,6 +119,9 @@ def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, t
     assert os.stat(path).st_mtime_ns == before
     assert len(lines) == 1 and "return 123.0" in lines[0]
     assert f"was rendered from {data.policy}, not from the package's shipped" in lines[0]
+    lines = []
+    experts.note_if_rendered_from_another_expert(f"shipped expert {TASK}.npz", path, TASK, lines.append)
+    assert f"rendered from a version of shipped expert {TASK}.npz that recorded no digest, not" in lines[0]
     with pytest.raises(ExpertDataNotFound, match="no shipped expert for 'walker_walk'.*--algo expert"):
         experts.ensure_expert_data(cfg.replace(task_name="walker_walk"), str(tmp_path / "w.npz"), progress=quiet)
 
