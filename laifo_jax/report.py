@@ -178,7 +178,7 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
     for task, curves in sorted(by_task.items()):
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
         for (algo, device), group in sorted(curves.items()):
-            label = f"{algo}, {device.split(',')[0]} ({len(group)} lanes)"
+            label = f"{algo}, {device.split(',')[0]} ({len(group)} lane{'s' if len(group) > 1 else ''})"
             for ax, x, scale in ((axes[0], "frames", 1.0), (axes[1], "elapsed_s", 60.0)):
                 xs, mean, lo, hi = _curve(group, x)
                 line, = ax.plot(xs / scale, mean, label=label)
