@@ -58,11 +58,12 @@ def note_if_rendered_from_another_expert(made_by: str, path: str, task: str,
     """Say so when expert data (its recorded policy `made_by`) was rendered from another
     version of `task`'s shipped expert than the package's."""
     source = shipped_policy_path(task)
-    if not made_by.startswith(f"shipped expert {source.name}") or not source.exists():
+    undigested = f"shipped expert {source.name}"  # the label before it carried a digest
+    if not made_by.startswith(undigested) or not source.exists():
         return
     current = _shipped_label(source)
     if made_by != current:
-        if "sha256" not in made_by:  # rendered before the label carried a digest
+        if made_by == undigested:
             made_by = f"a version of {made_by} that recorded no digest"
         progress(f"note: {path} was rendered from {made_by}, not from the package's {current} "
                  f"(return {load_policy(source).meta['expert_return_mean']:.1f}). The file is used as it is; "
