@@ -118,7 +118,7 @@ def parse_sweep(items, sweepable) -> dict:
 def main(argv=None):
     import envs
     import jax
-    from laifo_jax import bc, loop
+    from laifo_jax import bc, loop, video
     from laifo_jax.agent import SWEEPABLE
     from laifo_jax.config import RUN_ALGOS as ALGOS  # --algo NAME -> (Config.algo, Config.observation)
     from laifo_jax.config import Config, run_algo_name
@@ -162,6 +162,11 @@ def main(argv=None):
             trainer.check_memory()  # before anything is allocated or rendered
     except (MemoryError, ValueError) as e:
         raise SystemExit(f"train.py: {e}")
+    if algo != "bc" and trainer.pixels and options["video_every"] > 0:  # BC records no videos
+        try:
+            video.check_writer()  # before the expert videos are rendered, not after
+        except RuntimeError as e:
+            raise SystemExit(f"train.py: {e}")
 
     expert_path = args.expert or loop.default_expert_path(config)
     try:

@@ -37,6 +37,18 @@ def side_by_side(clips: Sequence[np.ndarray]) -> np.ndarray:
     return np.concatenate(parts, axis=2)
 
 
+def check_writer() -> None:
+    """Raise now, not at a run's first evaluation, if mp4s cannot be written (no ffmpeg)."""
+    try:
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError) as e:
+        raise RuntimeError(f"evaluation videos need ffmpeg, which was not found ({e}). Install imageio-ffmpeg "
+                           "with its binary (pip install imageio-ffmpeg), or set IMAGEIO_FFMPEG_EXE to an ffmpeg "
+                           "executable, or train without videos (train.py --video-every 0).") from None
+
+
 def write_mp4(path: str, frames: np.ndarray, fps: int = FPS, scale: int = SCALE) -> str:
     """Write [T, H, W, 3] uint8 frames as an H.264 mp4 (atomically)."""
     import imageio.v2 as imageio

@@ -145,6 +145,19 @@ def test_bad_input_names_the_problem(tmp_path, args, match, monkeypatch):
         train.main(["--out-dir", str(tmp_path / "r"), *TINY, *args])
 
 
+def test_missing_ffmpeg_stops_the_run_before_the_expert_is_rendered(tmp_path, monkeypatch):
+    import imageio_ffmpeg
+
+    def no_ffmpeg():
+        raise RuntimeError("No ffmpeg exe could be found.")
+
+    monkeypatch.setattr(imageio_ffmpeg, "get_ffmpeg_exe", no_ffmpeg)
+    monkeypatch.chdir(tmp_path)  # the default expert path would be rendered here
+    with pytest.raises(SystemExit, match="videos need ffmpeg.*No ffmpeg exe.*--video-every 0"):
+        train.main(["--out-dir", str(tmp_path / "r"), *TINY])
+    assert not (tmp_path / "experts").exists() and not (tmp_path / "r").exists()
+
+
 def test_expert_task_and_frame_size_are_checked(tmp_path, expert_file):
     with pytest.raises(SystemExit, match="holds task 'cartpole_swingup', expected 'cartpole_balance'"):
         train.main(["--env", "cartpole_balance", "--expert", str(expert_file), "--out-dir", str(tmp_path / "r"), *TINY])
