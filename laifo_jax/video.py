@@ -45,8 +45,9 @@ def check_writer() -> None:
         imageio_ffmpeg.get_ffmpeg_exe()
     except (ImportError, RuntimeError) as e:
         raise RuntimeError(f"evaluation videos need ffmpeg, which was not found ({e}). Install imageio-ffmpeg "
-                           "with its binary (pip install imageio-ffmpeg), or set IMAGEIO_FFMPEG_EXE to an ffmpeg "
-                           "executable, or train without videos (train.py --video-every 0).") from None
+                           "with its binary (pip install imageio-ffmpeg; a binary unpacked without its execute bit "
+                           "counts as missing: chmod +x it), or set IMAGEIO_FFMPEG_EXE to an ffmpeg executable, "
+                           "or train without videos (train.py --video-every 0).") from None
 
 
 def write_mp4(path: str, frames: np.ndarray, fps: int = FPS, scale: int = SCALE) -> str:
