@@ -9,7 +9,8 @@ objective), over every run of that pair, so seeds may come from several runs. Wr
 `results/README.md` (final return mean +- std over lanes next to the paper's value,
 return normalised by the expert, frames and wall-clock to 75% of the expert return, card
 and date; each run's exact commands below the table) and `results/plots/TASK.png` (return
-vs frames and vs wall-clock, mean and min-max over lanes).
+vs frames and vs wall-clock, mean and min-max over lanes; BC, which trains offline, shows on
+the frames axis as a line at its last evaluation).
 """
 
 from __future__ import annotations
@@ -179,10 +180,16 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
         for (algo, device), group in sorted(curves.items()):
             label = f"{algo}, {device.split(',')[0]} ({len(group)} lane{'s' if len(group) > 1 else ''})"
-            for ax, x, scale in ((axes[0], "frames", 1.0), (axes[1], "elapsed_s", 60.0)):
-                xs, mean, lo, hi = _curve(group, x)
-                line, = ax.plot(xs / scale, mean, label=label)
-                ax.fill_between(xs / scale, lo, hi, color=line.get_color(), alpha=0.2)
+            xs, mean, lo, hi = _curve(group, "elapsed_s")
+            line, = axes[1].plot(xs / 60.0, mean, label=label)
+            axes[1].fill_between(xs / 60.0, lo, hi, color=line.get_color(), alpha=0.2)
+            if algo == "bc":  # offline: its x is gradient steps, not frames, so only its last return shows
+                axes[0].axhline(mean[-1], color=line.get_color(), ls="-.", lw=1.5,
+                                label=f"{label}: last eval, offline (no env frames)")
+                continue
+            xs, mean, lo, hi = _curve(group, "frames")
+            axes[0].plot(xs, mean, color=line.get_color(), label=label)
+            axes[0].fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
         expert = expert_return(task)
         for ax, xlabel in zip(axes, ("frames", "wall-clock (min)")):
             if expert:
