@@ -38,7 +38,7 @@ def side_by_side(clips: Sequence[np.ndarray]) -> np.ndarray:
 
 
 def check_writer() -> None:
-    """Raise now, not at a run's first evaluation, if mp4s cannot be written (no ffmpeg)."""
+    """Raise if mp4s cannot be written (no ffmpeg): train.py asks before it renders or compiles anything."""
     try:
         import imageio_ffmpeg
 
