@@ -18,7 +18,9 @@ a warm-up, against the same parts of ours (`laifo_jax.update` and `laifo_jax.act
   then a lower bound, and so is the ratio (ours keeps its render).
 Each side runs in its own process (PyTorch and XLA each load their own CUDA libraries).
 Per-frame cost = env frame + act + update / 2 (one update every 2 frames) for both
-sides, the same sum; the ratio is the reference's over ours. Writes the table into
+sides, the same sum; the ratio is the reference's over ours. With `--loop-frames`, each
+side's whole training loop is timed too (`reference_loop_fps`, `our_loop_fps`): the
+measured end-to-end frames/s, replay sampling and host-device copies included. Writes the table into
 BENCHMARKS.md. The reference's modules import hydra, omegaconf and torch's TensorBoard
 writer for their training scripts only; where those are not installed, empty stand-ins
 are put in sys.modules so that the agent module imports.
@@ -58,7 +60,8 @@ def _stand_ins():
         sys.modules["torch.utils.tensorboard"] = tb
 
 
-def time_reference(reference_dir: str, calls: int) -> dict:
+def _reference_agent(reference_dir: str):
+    """The reference's LAIfO agent at the paper's sizes, on CUDA where there is one."""
     import torch
 
     _stand_ins()
@@ -67,7 +70,6 @@ def time_reference(reference_dir: str, calls: int) -> dict:
 
     torch.backends.cudnn.benchmark = True  # as its train_DRAIL.py
     dev = "cuda" if torch.cuda.is_available() else "cpu"
-    sync = torch.cuda.synchronize if dev == "cuda" else (lambda: None)
     cfg = lj.Config.for_task("cheetah_run")
     agent = DrailAgent(obs_shape=(9, 84, 84), action_shape=(A,), device=dev, lr=cfg.lr, feature_dim=cfg.feature_dim,
                        hidden_dim=cfg.hidden_dim, critic_target_tau=cfg.critic_target_tau,
@@ -75,6 +77,14 @@ def time_reference(reference_dir: str, calls: int) -> dict:
                        stddev_schedule=f"linear(1.0,0.1,{cfg.stddev_duration})", stddev_clip=cfg.stddev_clip,
                        use_tb=False, reward_d_coef=2.0, discriminator_lr=cfg.discriminator_lr,
                        spectral_norm_bool=False, GAN_loss="bce", from_dem=False)
+    sync = torch.cuda.synchronize if dev == "cuda" else (lambda: None)
+    return agent, dev, sync
+
+
+def time_reference(reference_dir: str, calls: int) -> dict:
+    import torch
+
+    agent, dev, sync = _reference_agent(reference_dir)
     img = lambda: torch.randint(0, 256, (B, 9, 84, 84), dtype=torch.uint8, device=dev)
     batch = (img(), torch.rand(B, A, device=dev) * 2 - 1, torch.rand(B, 1, device=dev),
              torch.full((B, 1), 0.97, device=dev), img())
@@ -135,6 +145,69 @@ def reference_env_frame_ms(frames: int, render: bool = True) -> float:
     return (time.perf_counter() - t0) / frames * 1e3
 
 
+def reference_loop_fps(reference_dir: str, frames: int) -> float:
+    """Frames/s of the reference's own training loop (train_DRAIL.py's `train`, evaluation left out).
+
+    Its env (DeepMind_control/dmc.py: dm_control, 84x84 OpenGL render, frame stack), its numpy
+    replay (buffers/np_replay_buffer.py, 1M slots, n-step 3, as its config_drail.yaml), its
+    agent acting and updating every 2 frames on batches sampled there. The expert buffer holds
+    100 episodes of 1000 random frames (throughput only, as ours in benchmarks/training.py).
+    num_seed_frames (4000) run first without updates; then `frames` frames are timed.
+    """
+    import torch
+    from dm_env import StepType
+
+    agent, _, sync = _reference_agent(reference_dir)  # puts reference_dir on sys.path
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import importlib.util
+
+    if importlib.util.find_spec("dm_control.manipulation") is None:  # dmc.py imports it for non-suite tasks only
+        sys.modules["dm_control.manipulation"] = types.ModuleType("dm_control.manipulation")
+    from DeepMind_control import dmc
+    from buffers.np_replay_buffer import EfficientReplayBuffer
+    from utils_folder import utils
+
+    cfg = lj.Config.for_task("cheetah_run")
+    env = dmc.make("cheetah_run", 3, 1, seed=1)
+    buffer = lambda: EfficientReplayBuffer(1_000_000, B, nstep=3, discount=cfg.discount, frame_stack=3)
+    replay, expert = buffer(), buffer()
+    stacks = np.random.default_rng(0).integers(0, 256, (16, 9, 84, 84), dtype=np.uint8)
+    for episode in range(cfg.num_expert_episodes):
+        for t in range(cfg.episode_steps + 1):
+            kind = StepType.FIRST if t == 0 else StepType.LAST if t == cfg.episode_steps else StepType.MID
+            expert.add(dmc.ExtendedTimeStep(kind, 0.0, 1.0, stacks[(episode + t) % 16], np.zeros(A, np.float32)))
+    time_step, step = env.reset(), 0
+    replay.add(time_step)
+
+    def run(n: int, update: bool):
+        nonlocal time_step, step
+        for _ in range(n):
+            if time_step.last():
+                time_step = env.reset()
+                replay.add(time_step)
+            with torch.no_grad(), utils.eval_mode(agent):
+                action = agent.act(time_step.observation, step, eval_mode=False)
+            if update:
+                agent.update(replay, expert, step)
+            time_step = env.step(action)
+            replay.add(time_step)
+            step += 1
+
+    run(cfg.seed_frames, update=False)
+    run(20, update=True)  # warm-up: cuDNN autotuning, the allocator
+    sync()
+    t0 = time.perf_counter()
+    run(frames, update=True)
+    sync()
+    return frames / (time.perf_counter() - t0)
+
+
+def our_loop_fps() -> float:
+    from training import one  # a sibling script, as env_steps
+
+    return one("cheetah_run", 1, 1, 1_000_000, tiny=False)["frames_per_s_per_lane"]
+
+
 def our_env_frame_ms(frames: int) -> float:
     from env_steps import measure  # a sibling script: benchmarks/ is on sys.path as for `import common`
 
@@ -144,7 +217,7 @@ def our_env_frame_ms(frames: int) -> float:
 def _side(args, side: str, **env) -> dict:
     """Run one side of the comparison in a process of its own; its RESULT line as a dict."""
     cmd = [sys.executable, __file__, "--reference-dir", args.reference_dir, "--calls", str(args.calls),
-           "--env-frames", str(args.env_frames), "--side", side]
+           "--env-frames", str(args.env_frames), "--loop-frames", str(args.loop_frames), "--side", side]
     done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **env})
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     if done.returncode or not lines:
@@ -159,6 +232,9 @@ def main(argv=None):
                    help="a checkout of VittorioGiammarino/AIL_from_visual_obs (holds agents/drail.py)")
     p.add_argument("--calls", type=int, default=50, help="timed updates per side (act: 10x as many)")
     p.add_argument("--env-frames", type=int, default=0, help="also time this many env frames per side (0: not)")
+    p.add_argument("--loop-frames", type=int, default=0,
+                   help="also time each side's whole training loop: the reference's for this many frames "
+                        "after its seed frames, ours for one chunk of 4000 (0: not)")
     p.add_argument("--side", choices=["reference", "reference-physics", "ours"], default=None,
                    help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -176,11 +252,18 @@ def main(argv=None):
                                env_rendered=False, env_error=f"{type(e).__name__}: {e}"[:300])
             else:
                 out.update(env_ms=None)
+            if args.loop_frames:
+                try:  # its loop trains on rendered pixels: the same GL as above
+                    out.update(loop_fps=reference_loop_fps(args.reference_dir, args.loop_frames))
+                except Exception as e:  # noqa: BLE001 (say why in the table rather than lose the rest)
+                    out.update(loop_error=f"{type(e).__name__}: {e}"[:300])
         elif args.side == "reference-physics":  # dm_control picks its GL at import: a process without one
             out = {"env_ms": reference_env_frame_ms(args.env_frames, render=False)}
         else:
             out = time_ours(args.calls)
             out.update(env_ms=our_env_frame_ms(args.env_frames) if args.env_frames else None)
+            if args.loop_frames:
+                out.update(loop_fps=our_loop_fps())
         print("RESULT " + json.dumps(out), flush=True)
         return
     sides = {}
@@ -205,6 +288,9 @@ def main(argv=None):
                     f"{per_frame['o']:.2f} | {per_frame['r'] / per_frame['o']:.1f}x |")
         rows.append(f"| frames/s from that sum{' (reference: at most)' if not rendered else ''} | "
                     f"{1e3 / per_frame['r']:.0f} | {1e3 / per_frame['o']:.0f} | |")
+    if "loop_fps" in theirs and "loop_fps" in ours:
+        rows.append(f"| end to end: frames/s of each's training loop, updates included, evaluations left out | "
+                    f"{theirs['loop_fps']:.0f} | {ours['loop_fps']:.0f} | {ours['loop_fps'] / theirs['loop_fps']:.1f}x |")
     device = common.device_name()
     body = "\n".join([
         f"{common.today()}, {device}; `{common.command('reference.py', argv)}` (PyTorch {theirs['torch']}, "
@@ -213,8 +299,14 @@ def main(argv=None):
         "env on the host CPU with MuJoCo's OpenGL, ours on the device." + (
             f" The reference's env could not render here ({theirs['env_error']}), so its frame is timed "
             "without the render: its per-frame cost is a lower bound, and so is the ratio."
-            if "env_error" in theirs else ""), "",
-        "| part | reference (PyTorch) | ours (JAX) | reference / ours |", "|---|---|---|---|", *rows, ""])
+            if "env_error" in theirs else "") + (
+            f" End to end, the reference's own loop (its dmc env, numpy replay and agent, as its "
+            f"train_DRAIL.py's train) ran {args.loop_frames} frames after its 4000 seed frames, ours one "
+            "chunk of 4000 frames after a compiling one (benchmarks/training.py, 1 lane, 1 world); both with "
+            "100 random expert episodes and without evaluations." if "loop_fps" in theirs else "") + (
+            f" The reference's loop could not run here ({theirs['loop_error']})." if "loop_error" in theirs
+            else ""), "",
+        "| part | reference (PyTorch) | ours (JAX) | ours faster by |", "|---|---|---|---|", *rows, ""])
     print(body)
     common.write_section(common.BENCHMARKS_MD, f"## reference vs ours: {device}", body)
 
