@@ -20,8 +20,8 @@ Each side runs in its own process (PyTorch and XLA each load their own CUDA libr
 Per-frame cost = env frame + act + update / 2 (one update every 2 frames) for both
 sides, the same sum; the ratio is the reference's over ours. With `--loop-frames`, each
 side's whole training loop is timed too (`reference_loop_fps`, `our_loop_fps`): the
-measured end-to-end frames/s, replay sampling and host-device copies included. Writes the table into
-BENCHMARKS.md. The reference's modules import hydra, omegaconf and torch's TensorBoard
+measured end-to-end frames/s, replay sampling and host-device copies included. Writes
+the table into BENCHMARKS.md. The reference's modules import hydra, omegaconf and torch's TensorBoard
 writer for their training scripts only; where those are not installed, empty stand-ins
 are put in sys.modules so that the agent module imports.
 """
@@ -289,8 +289,9 @@ def main(argv=None):
         rows.append(f"| frames/s from that sum{' (reference: at most)' if not rendered else ''} | "
                     f"{1e3 / per_frame['r']:.0f} | {1e3 / per_frame['o']:.0f} | |")
     if "loop_fps" in theirs and "loop_fps" in ours:
+        fps = theirs["loop_fps"], ours["loop_fps"]
         rows.append(f"| end to end: frames/s of each's training loop, updates included, evaluations left out | "
-                    f"{theirs['loop_fps']:.0f} | {ours['loop_fps']:.0f} | {ours['loop_fps'] / theirs['loop_fps']:.1f}x |")
+                    f"{fps[0]:.0f} | {fps[1]:.0f} | {fps[1] / fps[0]:.1f}x |")
     device = common.device_name()
     body = "\n".join([
         f"{common.today()}, {device}; `{common.command('reference.py', argv)}` (PyTorch {theirs['torch']}, "

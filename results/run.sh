@@ -4,7 +4,8 @@
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz
 #   bash results/run.sh ingest DIR                         # here: DIR/runs.tar.gz -> results/runs/NAME
 #   bash results/run.sh stop                               # kill -9: SIGTERM would checkpoint the replay
-# Runs go to /tmp/laifo_runs/runs/TASK_ALGO_gpu, logs to /tmp/laifo_runs/logs. Both processes share
+# Runs go to /tmp/laifo_runs/runs/TASK_ALGO_gpu_STARTTIME (a later run never takes an earlier one's
+# name, here or in results/runs), logs to /tmp/laifo_runs/logs. Both processes share
 # one GPU (XLA_PYTHON_CLIENT_MEM_FRACTION 0.42 each). REPLAY_SLOTS (default 1M, the paper's) can be
 # lowered to fit two processes of several seeds: a run that stops before filling it is unchanged.
 # Afterwards: python -m laifo_jax.report results/
@@ -15,14 +16,15 @@ case "${1:-}" in
 start)
   task=${2:?task}; seeds=${3:-3}; slots=${4:-1000000}
   mkdir -p "$base/logs"
-  setsid nohup bash "$0" pipeline "$task" "$seeds" "$slots" > "$base/logs/pipeline.log" 2>&1 < /dev/null &
+  setsid nohup bash "$0" pipeline "$task" "$seeds" "$slots" "$(date -u +%Y%m%d_%H%M)" \
+    > "$base/logs/pipeline.log" 2>&1 < /dev/null &
   echo "started $task: LAIfO and LAIL, $seeds seed(s) each; logs in $base/logs" ;;
 pipeline)
-  task=$2; seeds=$3; slots=$4
+  task=$2; seeds=$3; slots=$4; started=$5
   export XLA_PYTHON_CLIENT_MEM_FRACTION=0.42
   one() {  # no evaluation videos: what comes back from a lent machine is the small files
     python train.py --env "$task" --algo "$1" --num-seeds "$seeds" --replay-capacity "$slots" --device gpu \
-      --video-every 0 --out-dir "$base/runs/${task}_$1_gpu" --overwrite > "$base/logs/${task}_$1.log" 2>&1
+      --video-every 0 --out-dir "$base/runs/${task}_$1_gpu_$started" > "$base/logs/${task}_$1.log" 2>&1
   }
   one laifo &
   # LAIL starts once LAIfO has rendered (and atomically written) the expert videos they share.
