@@ -293,6 +293,7 @@ def main(argv=None):
         rows.append(f"| end to end: frames/s of each's training loop, updates included, evaluations left out | "
                     f"{fps[0]:.0f} | {fps[1]:.0f} | {fps[1] / fps[0]:.1f}x |")
     device = common.device_name()
+    seed_frames = lj.Config.for_task("cheetah_run").seed_frames  # both loops' seed phase and our timed chunk
     body = "\n".join([
         f"{common.today()}, {device}; `{common.command('reference.py', argv)}` (PyTorch {theirs['torch']}, "
         f"JAX {jax.__version__}). LAIfO at the paper's sizes (cheetah_run: 84x84x9, batch 256, hidden 1024); "
@@ -302,9 +303,9 @@ def main(argv=None):
             "without the render: its per-frame cost is a lower bound, and so is the ratio."
             if "env_error" in theirs else "") + (
             f" End to end, the reference's own loop (its dmc env, numpy replay and agent, as its "
-            f"train_DRAIL.py's train) ran {args.loop_frames} frames after its 4000 seed frames, ours one "
-            "chunk of 4000 frames after a compiling one (benchmarks/training.py, 1 lane, 1 world); both with "
-            "100 random expert episodes and without evaluations." if "loop_fps" in theirs else "") + (
+            f"train_DRAIL.py's train) ran {args.loop_frames} frames after its {seed_frames} seed frames, ours "
+            f"one chunk of {seed_frames} frames after a compiling one (benchmarks/training.py, 1 lane, 1 world); "
+            "both with 100 random expert episodes and without evaluations." if "loop_fps" in theirs else "") + (
             f" The reference's loop could not run here ({theirs['loop_error']})." if "loop_error" in theirs
             else ""), "",
         "| part | reference (PyTorch) | ours (JAX) | ours faster by |", "|---|---|---|---|", *rows, ""])

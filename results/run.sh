@@ -47,5 +47,5 @@ ingest)
 stop)
   pkill -9 -f "train.py --env" || true ;;
 *)
-  sed -n 2,10p "$0"; exit 2 ;;
+  awk 'NR > 1 && !/^#/ {exit} NR > 1' "$0"; exit 2 ;;  # the usage: the header above
 esac
