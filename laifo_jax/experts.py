@@ -9,7 +9,11 @@ LAIfO update with an identity encoder and the task reward, `train.py --algo expe
 
 `ship` takes the run's best policy (by its training evaluations), measures its return
 over 100 mean-action episodes and stores it as `laifo_jax/expert_policies/TASK.npz`, with
-how it was made (frames, training time, card, code version) in its metadata.
+how it was made (frames, training time, card, code version) in its metadata. It also
+measures the same policy over 100 episodes of dm_control's own task (MuJoCo C in float64,
+dm_control's reward and initial states): where the two returns agree, a shortfall against
+the paper's expert is the policy's, not our port's (`crosscheck` adds this to experts
+shipped before it existed).
 When `train.py` needs expert videos that are not on disk, `ensure_expert_data` renders
 them from the shipped expert through the same envs and renderer as the agent, and caches
 them (atomically) where they were looked for.
@@ -28,8 +32,10 @@ import pathlib
 from typing import Callable, Optional
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+import envs
 from laifo_jax.config import EXPERT_RETURNS, Config
 from laifo_jax.expert_data import ExpertDataNotFound, save_expert_data
 from laifo_jax.policy import load_policy
@@ -49,8 +55,14 @@ def shipped_tasks() -> list[str]:
 
 def _shipped_label(source: pathlib.Path) -> str:
     """What expert data rendered from a shipped expert records as its policy: the file's
-    name and digest, so that a cache made from another version of it can be told apart."""
-    return f"shipped expert {source.name} (sha256 {hashlib.sha256(source.read_bytes()).hexdigest()[:12]})"
+    name and the digest of its weights, so that a cache made from another version of the
+    policy can be told apart (and one made before its metadata grew, e.g. by `crosscheck`,
+    cannot)."""
+    digest = hashlib.sha256()
+    with np.load(source, allow_pickle=False) as z:
+        for name in sorted(set(z.files) - {"meta"}):
+            digest.update(name.encode() + np.ascontiguousarray(z[name]).tobytes())
+    return f"shipped expert {source.name} (weights sha256 {digest.hexdigest()[:12]})"
 
 
 def note_if_rendered_from_another_expert(made_by: str, path: str, task: str,
@@ -112,6 +124,43 @@ def _elapsed_at(run_dir: str, lane: int, frame: int) -> Optional[float]:
     return None
 
 
+def dm_control_returns(task: str, policy, num_episodes: int, seed: int = 0,
+                       episode_steps: Optional[int] = None) -> np.ndarray:
+    """[num_episodes] returns of a state-based `policy` (its mean action) in dm_control's
+    own env. The episodes step in lockstep so that the policy sees them as one batch."""
+    from dm_control import suite
+
+    suite_name = envs.make_task(task).suite
+    worlds = [suite.load(*suite_name, task_kwargs={"random": seed + i}) for i in range(num_episodes)]
+    steps = [w.reset() for w in worlds]
+    returns = np.zeros(num_episodes)
+    t = 0
+    while not steps[0].last() and (episode_steps is None or t < episode_steps):
+        t += 1
+        # dm_control's flat observation: its observation dict's entries in order (tests/test_parity.py)
+        obs = np.stack([np.concatenate([np.asarray(v, np.float32).ravel() for v in s.observation.values()])
+                        for s in steps])
+        actions = np.asarray(policy(jnp.asarray(obs)), np.float64)
+        steps = [w.step(a) for w, a in zip(worlds, actions)]
+        returns += [s.reward for s in steps]
+    return returns
+
+
+def crosscheck(path, episodes: int = 100, progress: Callable[[str], None] = print) -> dict:
+    """Measure a shipped expert in dm_control's own env (episodes as long as its config's)
+    and add the return to its metadata."""
+    policy = load_policy(path)
+    task = policy.config.task_name
+    returns = dm_control_returns(task, policy, episodes, episode_steps=policy.config.episode_steps)
+    info = {"dm_control_return_mean": float(returns.mean()), "dm_control_return_std": float(returns.std()),
+            "dm_control_episodes": int(episodes)}
+    policy.save(path, **info)
+    progress(f"{task}: in dm_control {info['dm_control_return_mean']:.1f} +- {info['dm_control_return_std']:.1f} "
+             f"over {episodes} episodes; in our envs {policy.meta['expert_return_mean']:.1f} +- "
+             f"{policy.meta['expert_return_std']:.1f}; wrote {path}")
+    return info
+
+
 def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bool = False,
          progress: Callable[[str], None] = print) -> dict:
     """Measure the best policy of an expert run over `episodes` episodes and store it (by
@@ -150,27 +199,31 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
     policy.save(out, **info)
     progress(f"{task}: expert return over {episodes} episodes {info['expert_return_mean']:.1f} +- "
              f"{info['expert_return_std']:.1f} (paper {EXPERT_RETURNS.get(task, float('nan')):.0f}); wrote {out}")
+    info.update(crosscheck(out, episodes, progress))
     return info
 
 
 def table(policy_dir: pathlib.Path = SHIPPED_DIR) -> str:
     """Markdown table of the shipped experts against the paper's expert returns."""
-    rows = ["| task | expert return (100 episodes, mean action) | paper | % of paper | status | "
-            "training frames | training time (min) | card | date |", "|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| task | expert return (100 episodes, mean action) | same policy in dm_control | paper | % of paper | "
+            "status | training frames | training time (min) | card | date |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     tasks = list(EXPERT_RETURNS) + sorted({p.stem for p in pathlib.Path(policy_dir).glob("*.npz")} - set(EXPERT_RETURNS))
     for task in tasks:
         path = pathlib.Path(policy_dir) / f"{task}.npz"
         paper = EXPERT_RETURNS.get(task)
         paper_s = f"{paper:.0f}" if paper else "-"
         if not path.exists():
-            rows.append(f"| {task} | - | {paper_s} | - | not yet | - | - | - | - |")
+            rows.append(f"| {task} | - | - | {paper_s} | - | not yet | - | - | - | - |")
             continue
         m = load_policy(path).meta
         mean = m["expert_return_mean"]
         pct = f"{100 * mean / paper:.0f}%" if paper else "-"
         status = "done" if paper and mean >= _TARGET * paper else ("short of 90%" if paper else "done")
         minutes = "-" if m.get("train_seconds") is None else f"{m['train_seconds'] / 60:.1f}"
-        rows.append(f"| {task} | {mean:.1f} +- {m['expert_return_std']:.1f} | {paper_s} | {pct} | {status} | "
+        dmc = (f"{m['dm_control_return_mean']:.1f} +- {m['dm_control_return_std']:.1f}"
+               if "dm_control_return_mean" in m else "-")
+        rows.append(f"| {task} | {mean:.1f} +- {m['expert_return_std']:.1f} | {dmc} | {paper_s} | {pct} | {status} | "
                     f"{m['train_frames']:,} | {minutes} | {m['train_device']} | {m['shipped_date']} |")
     return "\n".join(rows) + "\n"
 
@@ -183,6 +236,9 @@ def main(argv=None):
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--out", default=None, help="default: laifo_jax/expert_policies/TASK.npz")
     s.add_argument("--force", action="store_true", help="replace a shipped expert even if it is better")
+    c = sub.add_parser("crosscheck", help="measure shipped experts in dm_control's own envs (into their metadata)")
+    c.add_argument("tasks", nargs="*", metavar="TASK", help="default: every shipped expert")
+    c.add_argument("--episodes", type=int, default=100)
     t = sub.add_parser("table", help="write the shipped experts' table (results/experts.md)")
     t.add_argument("--out", default=_RESULTS_MD)
     args = p.parse_args(argv)
@@ -191,12 +247,19 @@ def main(argv=None):
             ship(args.run_dir, args.episodes, args.out, args.force)
         except (FileNotFoundError, FileExistsError, ValueError) as e:
             raise SystemExit(f"experts ship: {e}")
+    elif args.command == "crosscheck":
+        for task in args.tasks or shipped_tasks():
+            if not shipped_policy_path(task).exists():
+                raise SystemExit(f"experts crosscheck: no shipped expert for {task!r}; shipped: "
+                                 f"{', '.join(shipped_tasks())}.")
+            crosscheck(shipped_policy_path(task), args.episodes)
     else:
         from laifo_jax.atomic import write_text_atomic
 
         body = ("# Shipped experts\n\nGenerated by `python -m laifo_jax.experts table` from the metadata of "
                 "`laifo_jax/expert_policies/*.npz`. Each expert is DDPG on states (`train.py --algo expert`); "
-                "its return is measured over 100 episodes of 1000 steps with the mean action. \"done\" means "
+                "its return is measured over 100 episodes of 1000 steps with the mean action, in our envs and "
+                "in dm_control's own (MuJoCo C, float64, dm_control's initial states). \"done\" means "
                 f"at least {_TARGET:.0%} of the paper's expert return.\n\n" + table())
         os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
         write_text_atomic(args.out, body)

@@ -1,6 +1,7 @@
 """Experts: shipping a run's best policy, the experts table, rendering expert videos from a
 shipped expert, and the policies shipped in the package."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -52,6 +53,19 @@ def test_ship_stores_the_best_lane_with_its_measured_return(expert_run, shipped)
     run = json.loads((expert_run / "config.json").read_text())
     assert meta["train_device"] == run["device"] and meta["train_command"].startswith("python train.py")
     assert meta["code_version"].startswith("laifo-jax ")
+    assert meta["dm_control_episodes"] == 3 and np.isfinite(meta["dm_control_return_mean"])
+
+
+def test_an_expert_earns_the_same_return_in_dm_control_as_in_our_envs():
+    # cartpole_swingup's shipped expert: 856.1 +- 0.3 in dm_control, 856.0 +- 0.2 in ours
+    # over 100 episodes; the first 150 steps of 3 episodes agree to 1% (measured 0.4%).
+    task, steps = "cartpole_swingup", 150
+    path = experts.shipped_policy_path(task)
+    theirs = experts.dm_control_returns(task, load_policy(path, task), 3, episode_steps=steps)
+    ours = rollout.episode_returns(task, rollout.saved_policy(path, task), 3, jax.random.key(0), episode_steps=steps)
+    assert theirs.shape == ours.shape == (3,)
+    np.testing.assert_allclose(theirs.mean(), ours.mean(), rtol=0.02)
+    assert theirs.mean() > 15  # swinging up: uniform random actions earn 4-11 in these 150 steps
 
 
 def test_ship_refuses_to_replace_a_better_expert_and_rejects_other_runs(expert_run, shipped, tmp_path):
@@ -93,7 +107,8 @@ def test_table_has_every_paper_task_and_marks_what_is_shipped(shipped):
     assert set(rows) >= {"cheetah_run", "walker_walk", "cup_catch", TASK}
     assert "not yet" in rows["cheetah_run"]
     mean = load_policy(shipped / f"{TASK}.npz").meta["expert_return_mean"]
-    assert f"{mean:.1f} +-" in rows[TASK] and "| 881 |" in rows[TASK]
+    dmc = load_policy(shipped / f"{TASK}.npz").meta["dm_control_return_mean"]
+    assert f"| {mean:.1f} +-" in rows[TASK] and f"| {dmc:.1f} +-" in rows[TASK] and "| 881 |" in rows[TASK]
     assert ("done" if mean >= 0.9 * 881 else "short of 90%") in rows[TASK]
 
 
@@ -105,15 +120,20 @@ def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, t
     assert any(f"rollout {TASK}: step 30/30 of 2 episodes" in line for line in lines)
     data = load_expert_data(path, task=TASK, frame_size=32)
     assert data.num_episodes == 2 and data.episode_steps == 30
-    assert data.policy.startswith(f"shipped expert {TASK}.npz (sha256 ") and data.code_version.startswith("laifo-jax")
+    assert data.policy.startswith(f"shipped expert {TASK}.npz (weights sha256 ") and data.code_version.startswith("laifo-jax")
     before = os.stat(path).st_mtime_ns
     lines = []
     assert not experts.ensure_expert_data(cfg, path, progress=lines.append)
     loop.load_expert_buffer(cfg, path, progress=lines.append)
     assert os.stat(path).st_mtime_ns == before and lines == []
-    # a newer shipped expert: the cache is kept as it is, and the user is told when it is loaded
+    # new metadata on the same weights (as `crosscheck` adds) is the same expert: no note
     policy = load_policy(shipped / f"{TASK}.npz")
     policy.save(shipped / f"{TASK}.npz", expert_return_mean=123.0)
+    loop.load_expert_buffer(cfg, path, progress=lines.append)
+    assert lines == []
+    # a newer shipped expert: the cache is kept as it is, and the user is told when it is loaded
+    retrained = dataclasses.replace(policy, actor=jax.tree.map(lambda w: w + 1.0, policy.actor))
+    retrained.save(shipped / f"{TASK}.npz", expert_return_mean=123.0)
     assert not experts.ensure_expert_data(cfg, path, progress=lines.append)
     loop.load_expert_buffer(cfg, path, progress=lines.append)
     assert os.stat(path).st_mtime_ns == before
