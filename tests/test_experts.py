@@ -58,7 +58,7 @@ def test_ship_stores_the_best_lane_with_its_measured_return(expert_run, shipped)
 
 def test_an_expert_earns_the_same_return_in_dm_control_as_in_our_envs():
     # cartpole_swingup's shipped expert: 856.1 +- 0.3 in dm_control, 856.0 +- 0.2 in ours
-    # over 100 episodes; the first 150 steps of 3 episodes agree to 1% (measured 0.4%).
+    # over 100 episodes; the first 150 steps of 3 episodes measured 21.33 and 21.37 (2% allowed).
     task, steps = "cartpole_swingup", 150
     path = experts.shipped_policy_path(task)
     theirs = experts.dm_control_returns(task, load_policy(path, task), 3, episode_steps=steps)
