@@ -32,14 +32,10 @@ STD = 0.1  # PatchAIL's BC stddev_schedule: the fixed std of the cloned Gaussian
 METRICS = ["bc_loss", "action_mse"]  # what bc_step reports: the NLL it descends, and MSE of the mean action
 
 
-def init(config, key: jax.Array, obs_shape, action_dim: int) -> AgentState:
-    """The agent's state; BC trains its encoder, actor and their Adam states, nothing else."""
-    return agent_lib.init(config, key, obs_shape, action_dim)
-
-
 def bc_step(state: AgentState, batch: ExpertTransition, key: jax.Array):
-    """One Adam step of encoder + actor on the BC loss. `key` is unused (the loss has no
-    noise and the stacks no shifts) and kept so that every step is f(state, batch, key)."""
+    """One Adam step of encoder + actor on the BC loss; the rest of the state (from
+    `agent.init`) is left as it is. `key` is unused (the loss has no noise and the stacks no
+    shifts) and kept so that every step is f(state, batch, key)."""
     del key
     nets = state.networks
     if batch.action is None:
@@ -69,7 +65,7 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
 
     k = len(lane_info)
     keys, hparams = lane_keys_and_hparams(key, lane_info)
-    init_lane = jax.jit(lambda kk: init(config, kk, trainer.obs_shape, trainer.action_dim))
+    init_lane = jax.jit(lambda kk: agent_lib.init(config, kk, trainer.obs_shape, trainer.action_dim))
     state = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[init_lane(kk) for kk in keys])
     state = state.replace(hparams={**state.hparams, **hparams})
 

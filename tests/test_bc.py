@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import train
+from laifo_jax import agent as agent_lib
 from laifo_jax import bc
 from laifo_jax.config import Config
 from laifo_jax.replay import ExpertTransition
@@ -19,7 +20,7 @@ A = 2
 
 def tiny_state():
     cfg = Config(algo="bc", frame_size=16, feature_dim=8, hidden_dim=32, batch_size=8, lr=1e-3)
-    return cfg, bc.init(cfg, jax.random.key(0), cfg.obs_shape, A)
+    return cfg, agent_lib.init(cfg, jax.random.key(0), cfg.obs_shape, A)
 
 
 def fixed_batch():
