@@ -129,6 +129,7 @@ def dm_control_returns(task: str, policy, num_episodes: int, seed: int = 0,
     """[num_episodes] returns of a state-based `policy` (its mean action) in dm_control's
     own env. The episodes step in lockstep so that the policy sees them as one batch."""
     from dm_control import suite
+    from dm_control.rl import control
 
     suite_name = envs.make_task(task).suite
     worlds = [suite.load(*suite_name, task_kwargs={"random": seed + i}) for i in range(num_episodes)]
@@ -137,27 +138,33 @@ def dm_control_returns(task: str, policy, num_episodes: int, seed: int = 0,
     t = 0
     while not steps[0].last() and (episode_steps is None or t < episode_steps):
         t += 1
-        # dm_control's flat observation: its observation dict's entries in order (tests/test_parity.py)
-        obs = np.stack([np.concatenate([np.asarray(v, np.float32).ravel() for v in s.observation.values()])
-                        for s in steps])
+        # the flat observation our envs match (tests/test_parity.py)
+        obs = np.stack([control.flatten_observation(s.observation)[control.FLAT_OBSERVATION_KEY] for s in steps])
         actions = np.asarray(policy(jnp.asarray(obs)), np.float64)
         steps = [w.step(a) for w, a in zip(worlds, actions)]
         returns += [s.reward for s in steps]
     return returns
 
 
-def crosscheck(path, episodes: int = 100, progress: Callable[[str], None] = print) -> dict:
-    """Measure a shipped expert in dm_control's own env (episodes as long as its config's)
-    and add the return to its metadata."""
-    policy = load_policy(path)
+def _dm_control_info(policy, episodes: int, ours: dict, progress: Callable[[str], None]) -> dict:
+    """The metadata of `policy`'s return in dm_control (episodes as long as its config's),
+    reported next to `ours`, its metadata of the return in our envs."""
     task = policy.config.task_name
     returns = dm_control_returns(task, policy, episodes, episode_steps=policy.config.episode_steps)
     info = {"dm_control_return_mean": float(returns.mean()), "dm_control_return_std": float(returns.std()),
             "dm_control_episodes": int(episodes)}
-    policy.save(path, **info)
     progress(f"{task}: in dm_control {info['dm_control_return_mean']:.1f} +- {info['dm_control_return_std']:.1f} "
-             f"over {episodes} episodes; in our envs {policy.meta['expert_return_mean']:.1f} +- "
-             f"{policy.meta['expert_return_std']:.1f}; wrote {path}")
+             f"over {episodes} episodes; in our envs {ours['expert_return_mean']:.1f} +- "
+             f"{ours['expert_return_std']:.1f}")
+    return info
+
+
+def crosscheck(path, episodes: int = 100, progress: Callable[[str], None] = print) -> dict:
+    """Measure a shipped expert in dm_control's own env and add the return to its metadata."""
+    policy = load_policy(path)
+    info = _dm_control_info(policy, episodes, policy.meta, progress)
+    policy.save(path, **info)
+    progress(f"wrote {path}")
     return info
 
 
@@ -195,11 +202,12 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
         "train_device": run.get("device", "unknown"), "train_command": run.get("command", "unknown"),
         "measured_on": device_description(), "shipped_date": datetime.date.today().isoformat(),
     }
+    progress(f"{task}: expert return over {episodes} episodes {info['expert_return_mean']:.1f} +- "
+             f"{info['expert_return_std']:.1f} (paper {EXPERT_RETURNS.get(task, float('nan')):.0f})")
+    info.update(_dm_control_info(policy, episodes, info, progress))
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     policy.save(out, **info)
-    progress(f"{task}: expert return over {episodes} episodes {info['expert_return_mean']:.1f} +- "
-             f"{info['expert_return_std']:.1f} (paper {EXPERT_RETURNS.get(task, float('nan')):.0f}); wrote {out}")
-    info.update(crosscheck(out, episodes, progress))
+    progress(f"wrote {out}")
     return info
 
 
