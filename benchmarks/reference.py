@@ -12,7 +12,8 @@ a warm-up, against the same parts of ours (`laifo_jax.update` and `laifo_jax.act
 - act on one stack, the reference from a host numpy array as its loop does, ours on
   the device inside the loop, so ours is timed as a jitted call on a device array;
 - with `--env-frames`, one frame of the reference's env: dm_control stepped on the CPU
-  and rendered 84x84 by MuJoCo's OpenGL (MUJOCO_GL, default egl), and one frame of
+  and rendered 84x84 by MuJoCo's OpenGL (MUJOCO_GL, default egl; osmesa on a host without a
+  GPU GL, where the loop is also given without the render's time), and one frame of
   ours (1 world, physics + ray-traced render + stack, in a jitted scan). On a host
   without a GL library the reference's frame is timed without its render: its cost is
   then a lower bound, and so is the ratio (ours keeps its render).
@@ -47,8 +48,8 @@ B, A = 256, 6  # batch; cheetah_run's action size
 def _stand_ins():
     import importlib.util
 
-    for name in ("hydra", "omegaconf"):
-        if importlib.util.find_spec(name) is None:
+    for name in ("hydra", "omegaconf"):  # a second call finds the first's stand-ins, which have no __spec__
+        if name not in sys.modules and importlib.util.find_spec(name) is None:
             sys.modules[name] = types.ModuleType(name)
     if not hasattr(sys.modules.get("omegaconf"), "OmegaConf"):
         sys.modules["omegaconf"].OmegaConf = object
@@ -247,7 +248,9 @@ def main(argv=None):
             out = time_reference(args.reference_dir, args.calls)
             if args.env_frames:
                 try:  # MuJoCo's OpenGL needs a GL library (EGL, OSMesa) that a machine may not have
-                    out.update(env_ms=reference_env_frame_ms(args.env_frames), env_rendered=True)
+                    out.update(env_ms=reference_env_frame_ms(args.env_frames), env_rendered=True,
+                               gl=os.environ["MUJOCO_GL"],
+                               physics_ms=_side(args, "reference-physics", MUJOCO_GL="disable")["env_ms"])
                 except Exception as e:  # noqa: BLE001 (any GL failure: say which, time the physics alone)
                     out.update(env_ms=_side(args, "reference-physics", MUJOCO_GL="disable")["env_ms"],
                                env_rendered=False, env_error=f"{type(e).__name__}: {e}"[:300])
@@ -276,8 +279,10 @@ def main(argv=None):
     env_timed = bool(args.env_frames)
     rendered = theirs.get("env_rendered", False)
     bound = "" if rendered else " (reference: at least)"
+    software_gl = rendered and theirs["gl"] == "osmesa"  # OSMesa is Mesa's renderer on the CPU, never the GPU's
     if env_timed:
-        parts.append(("env frame, 1 world: physics + 84x84 render (ms)" if rendered else
+        parts.append(("env frame, 1 world: physics + 84x84 render (ms"
+                      + ("; reference: software render)" if software_gl else ")") if rendered else
                       "env frame, 1 world: physics + 84x84 render (ms; reference: physics only, no GL here)",
                       "env_ms"))
     # Without GL the reference's env frame is physics only, ours physics + render: no ratio.
@@ -289,10 +294,18 @@ def main(argv=None):
                     f"{per_frame['o']:.2f} | {per_frame['r'] / per_frame['o']:.1f}x |")
         rows.append(f"| frames/s from that sum{' (reference: at most)' if not rendered else ''} | "
                     f"{1e3 / per_frame['r']:.0f} | {1e3 / per_frame['o']:.0f} | |")
+    if rendered:
+        rows.append(f"| reference env frame without its render, physics only (ms) | {theirs['physics_ms']:.2f} | - | |")
     if "loop_fps" in theirs and "loop_fps" in ours:
         fps = theirs["loop_fps"], ours["loop_fps"]
         rows.append(f"| end to end: frames/s of each's training loop, updates included, evaluations left out | "
                     f"{fps[0]:.0f} | {fps[1]:.0f} | {fps[1] / fps[0]:.1f}x |")
+        if software_gl:  # a GPU GL renders far faster: bound the reference from above too
+            render_s = (theirs["env_ms"] - theirs["physics_ms"]) / 1e3
+            free = 1 / (1 / fps[0] - render_s)
+            rows.append(f"| end to end, the reference's software render taken out (its measured loop time minus "
+                        f"the render's, as if rendering were free: reference at most) | {free:.0f} | {fps[1]:.0f} | "
+                        f"{fps[1] / free:.1f}x |")
     device = common.device_name()
     body = "\n".join([
         f"{common.today()}, {device}; `{common.command('reference.py', argv)}` (PyTorch {theirs['torch']}, "
@@ -302,6 +315,10 @@ def main(argv=None):
             f" The reference's env could not render here ({theirs['env_error']}), so its frame is timed "
             "without the render: its per-frame cost is a lower bound, and so is the ratio."
             if "env_error" in theirs else "") + (
+            " The host has no GPU GL library (no EGL or GL of NVIDIA's), so the reference renders with "
+            "OSMesa, Mesa's software GL on the host CPU (MUJOCO_GL=osmesa), slower than its EGL on a GPU: its "
+            "measured frames/s is a lower bound, and the row without the render an upper bound."
+            if software_gl else "") + (
             f" End to end, the reference's own loop (its dmc env, numpy replay and agent, as its "
             f"train_DRAIL.py's train) ran {args.loop_frames} frames after its {seed_frames} seed frames, ours "
             f"one chunk of {seed_frames} frames after a compiling one (benchmarks/training.py, 1 lane, 1 world); "
