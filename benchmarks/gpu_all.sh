@@ -9,8 +9,9 @@ python benchmarks/training.py --task cheetah_run --lanes 4 --lane-updates vmap
 python benchmarks/update_step.py --lanes 2 4
 python benchmarks/env_steps.py --worlds 1 16 256 1024 --steps 100
 # The reference PyTorch agent against ours, where REFERENCE_DIR names a checkout of it. Its env
-# renders through MuJoCo's OpenGL: the host needs EGL (MUJOCO_GL=egl), else its frame is timed
-# without the render and its loop not at all (the table says so).
+# renders through MuJoCo's OpenGL: EGL (MUJOCO_GL=egl, the default) on a host with a GPU GL, or
+# Mesa's software OSMesa (MUJOCO_GL=osmesa, its library on LD_LIBRARY_PATH) on one without; with
+# neither, its frame is timed without the render and its loop not at all (the table says so).
 [ -n "${REFERENCE_DIR:-}" ] && python benchmarks/reference.py --reference-dir "$REFERENCE_DIR" --env-frames 500 \
   --loop-frames 500
 # Several GPUs: 8 seeds on one GPU, then split over all of them (issue 8).
