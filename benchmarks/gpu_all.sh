@@ -12,8 +12,10 @@ python benchmarks/env_steps.py --worlds 1 16 256 1024 --steps 100
 # renders through MuJoCo's OpenGL: EGL (MUJOCO_GL=egl, the default) on a host with a GPU GL, or
 # Mesa's software OSMesa (MUJOCO_GL=osmesa, its library on LD_LIBRARY_PATH) on one without; with
 # neither, its frame is timed without the render and its loop not at all (the table says so).
-[ -n "${REFERENCE_DIR:-}" ] && python benchmarks/reference.py --reference-dir "$REFERENCE_DIR" --env-frames 500 \
-  --loop-frames 500
+# .gl holds OSMesa's packages where `bash benchmarks/osmesa.sh download` put them (carried here).
+[ -n "${REFERENCE_DIR:-}" ] && (
+  [ -d .gl ] && source benchmarks/osmesa.sh unpack .gl
+  python benchmarks/reference.py --reference-dir "$REFERENCE_DIR" --env-frames 500 --loop-frames 500)
 # Several GPUs: 8 seeds on one GPU, then split over all of them (issue 8).
 gpus=$(python -c "import jax; print(jax.local_device_count())")
 [ "$gpus" -gt 1 ] && python benchmarks/training.py --task cheetah_run --lanes 8 --devices 1 "$gpus"

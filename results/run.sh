@@ -1,13 +1,17 @@
 #!/bin/bash
 # The paper's protocol for one task, detached, for machines that are lent by the hour:
 #   bash results/run.sh start TASK [SEEDS] [REPLAY_SLOTS]   # LAIfO, then LAIL and BC once the expert videos exist
-#   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz
-#   bash results/run.sh ingest DIR                         # here: DIR/runs.tar.gz -> results/runs/NAME
+#   bash results/run.sh experts TASK [TASK ...]           # state-based experts beside them, detached
+#   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
+#                                                          # experts' best policies -> DIR/policies.tar.gz
+#   bash results/run.sh ingest DIR                         # here: -> results/runs/NAME (+ expert runs to ship)
 #   bash results/run.sh stop                               # kill -9: SIGTERM would checkpoint the replay
 # Runs go to /tmp/laifo_runs/runs/TASK_ALGO_gpu_STARTTIME (a later run never takes an earlier one's
 # name, here or in results/runs), logs to /tmp/laifo_runs/logs. The three processes share one
 # GPU: XLA_PYTHON_CLIENT_MEM_FRACTION 0.35 for LAIfO and for LAIL, 0.1 for BC (no replay; its
-# 1e4 steps take minutes), a fifth left for other jobs (state-based experts). REPLAY_SLOTS
+# 1e4 steps take minutes), a fifth left for other jobs: state-based experts at 5% each (DDPG on
+# states, hidden 256, batch 1024, 16 worlds, learning rates 1e-4 and 3e-4 as two lanes: the recipe
+# of the shipped GPU experts; 20-episode evaluations choose the best policy). REPLAY_SLOTS
 # (default 1M, the paper's) can be lowered to fit two processes of several seeds: a run that
 # stops before filling it is unchanged.
 # Afterwards: python -m laifo_jax.report results/
@@ -34,9 +38,21 @@ pipeline)
   one lail 0.35 &
   one bc 0.1 &
   wait ;;
+experts)
+  shift; [ $# -gt 0 ] || { echo "experts: name at least one task" >&2; exit 2; }
+  mkdir -p "$base/logs"; started=$(date -u +%Y%m%d_%H%M)
+  for task in "$@"; do
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.05 setsid nohup python train.py --env "$task" --algo expert --hidden-dim 256 \
+      --batch-size 1024 --num-worlds 16 --sweep lr=1e-4,3e-4 --frames 1000000 --eval-every-frames 20000 \
+      --num-eval-episodes 20 --device gpu --video-every 0 --out-dir "$base/runs/${task}_expert_gpu_$started" \
+      > "$base/logs/${task}_expert.log" 2>&1 < /dev/null &
+  done
+  echo "started experts: $*; logs in $base/logs" ;;
 collect)
   out=${2:?dir}; mkdir -p "$out"
   tar -czf "$out/runs.tar.gz" --exclude='*.npz' --exclude='checkpoints' --exclude='*.mp4' -C "$base" runs logs
+  best=$(cd "$base/runs" && compgen -G "*_expert_gpu_*/policies/lane*_best.npz" || true)
+  [ -z "$best" ] || (cd "$base/runs" && tar -czf "$out/policies.tar.gz" $best)
   for f in "$base"/logs/*.log; do echo "== $f"; grep -v '^WARNING\|^I0000\|^W0000' "$f" | tail -n 6 || true; done ;;
 ingest)
   src=${2:?dir}; tmp=$(mktemp -d); tar -xzf "$src/runs.tar.gz" -C "$tmp"
@@ -46,6 +62,14 @@ ingest)
     for f in metrics.csv config.json command.txt; do [ -f "$d/$f" ] && cp "$d/$f" "results/runs/$name/"; done
     echo "results/runs/$name: $(($(wc -l < "$d/metrics.csv") - 1)) rows"
   done
+  if [ -f "$src/policies.tar.gz" ]; then  # expert runs, whole enough for `experts ship` (the files_at copy is read-only)
+    ship=/tmp/laifo_ingest; tar -xzf "$src/policies.tar.gz" -C "$tmp/runs"
+    for d in "$tmp"/runs/*_expert_gpu_*/; do
+      [ -d "$d/policies" ] || continue
+      rm -rf "$ship/$(basename "$d")"; mkdir -p "$ship"; cp -r "$d" "$ship/"
+      echo "to ship: python -m laifo_jax.experts ship $ship/$(basename "$d")"
+    done
+  fi
   rm -rf "$tmp" ;;
 stop)
   pkill -9 -f "train.py --env" || true ;;
