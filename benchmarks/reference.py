@@ -247,13 +247,12 @@ def main(argv=None):
         if args.side == "reference":
             out = time_reference(args.reference_dir, args.calls)
             if args.env_frames:
+                physics_ms = _side(args, "reference-physics", MUJOCO_GL="disable")["env_ms"]
                 try:  # MuJoCo's OpenGL needs a GL library (EGL, OSMesa) that a machine may not have
                     out.update(env_ms=reference_env_frame_ms(args.env_frames), env_rendered=True,
-                               gl=os.environ["MUJOCO_GL"],
-                               physics_ms=_side(args, "reference-physics", MUJOCO_GL="disable")["env_ms"])
+                               gl=os.environ["MUJOCO_GL"], physics_ms=physics_ms)
                 except Exception as e:  # noqa: BLE001 (any GL failure: say which, time the physics alone)
-                    out.update(env_ms=_side(args, "reference-physics", MUJOCO_GL="disable")["env_ms"],
-                               env_rendered=False, env_error=f"{type(e).__name__}: {e}"[:300])
+                    out.update(env_ms=physics_ms, env_rendered=False, env_error=f"{type(e).__name__}: {e}"[:300])
             else:
                 out.update(env_ms=None)
             if args.loop_frames:

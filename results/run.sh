@@ -56,20 +56,18 @@ collect)
   for f in "$base"/logs/*.log; do echo "== $f"; grep -v '^WARNING\|^I0000\|^W0000' "$f" | tail -n 6 || true; done ;;
 ingest)
   src=${2:?dir}; tmp=$(mktemp -d); tar -xzf "$src/runs.tar.gz" -C "$tmp"
+  [ -f "$src/policies.tar.gz" ] && tar -xzf "$src/policies.tar.gz" -C "$tmp/runs"
+  ship=/tmp/laifo_ingest  # expert runs, whole enough for `experts ship` (the files_at copy is read-only)
   for d in "$tmp"/runs/*/; do
     name=$(basename "$d"); [ -f "$d/metrics.csv" ] || continue
     mkdir -p "results/runs/$name"
     for f in metrics.csv config.json command.txt; do [ -f "$d/$f" ] && cp "$d/$f" "results/runs/$name/"; done
     echo "results/runs/$name: $(($(wc -l < "$d/metrics.csv") - 1)) rows"
+    if compgen -G "$d/policies/lane*_best.npz" > /dev/null; then  # only experts' policies were packed
+      rm -rf "$ship/$name"; mkdir -p "$ship"; cp -r "$d" "$ship/"
+      echo "to ship: python -m laifo_jax.experts ship $ship/$name"
+    fi
   done
-  if [ -f "$src/policies.tar.gz" ]; then  # expert runs, whole enough for `experts ship` (the files_at copy is read-only)
-    ship=/tmp/laifo_ingest; tar -xzf "$src/policies.tar.gz" -C "$tmp/runs"
-    for d in "$tmp"/runs/*_expert_gpu_*/; do
-      [ -d "$d/policies" ] || continue
-      rm -rf "$ship/$(basename "$d")"; mkdir -p "$ship"; cp -r "$d" "$ship/"
-      echo "to ship: python -m laifo_jax.experts ship $ship/$(basename "$d")"
-    done
-  fi
   rm -rf "$tmp" ;;
 stop)
   pkill -9 -f "train.py --env" || true ;;
