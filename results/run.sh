@@ -2,8 +2,11 @@
 # The paper's protocol for one task, detached, for machines that are lent by the hour:
 #   bash results/run.sh start TASK [SEEDS] [REPLAY_SLOTS]   # LAIfO, then LAIL and BC once the expert videos exist
 #   bash results/run.sh experts TASK [TASK ...]           # state-based experts beside them, detached
+#   bash results/run.sh bc TASK [TASK ...]                # BC alone (1e4 steps, 3 seeds), detached
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
+#   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times (a call
+#                                                          # cut short by the device budget still returns the last)
 #   bash results/run.sh ingest DIR                         # here: -> results/runs/NAME (+ expert runs to ship)
 #   bash results/run.sh stop                               # kill -9: SIGTERM would checkpoint the replay
 # Runs go to /tmp/laifo_runs/runs/TASK_ALGO_gpu_STARTTIME (a later run never takes an earlier one's
@@ -48,12 +51,25 @@ experts)
       > "$base/logs/${task}_expert.log" 2>&1 < /dev/null &
   done
   echo "started experts: $*; logs in $base/logs" ;;
+bc)
+  shift; [ $# -gt 0 ] || { echo "bc: name at least one task" >&2; exit 2; }
+  mkdir -p "$base/logs"; started=$(date -u +%Y%m%d_%H%M)
+  for task in "$@"; do  # renders the task's expert videos first where they are missing
+    XLA_PYTHON_CLIENT_MEM_FRACTION=0.1 setsid nohup python train.py --env "$task" --algo bc --num-seeds 3 \
+      --device gpu --video-every 0 --out-dir "$base/runs/${task}_bc_gpu_$started" \
+      > "$base/logs/${task}_bc.log" 2>&1 < /dev/null &
+  done
+  echo "started BC: $*; logs in $base/logs" ;;
 collect)
   out=${2:?dir}; mkdir -p "$out"
   tar -czf "$out/runs.tar.gz" --exclude='*.npz' --exclude='checkpoints' --exclude='*.mp4' -C "$base" runs logs
   best=$(cd "$base/runs" && compgen -G "*_expert_gpu_*/policies/lane*_best.npz" || true)
   [ -z "$best" ] || (cd "$base/runs" && tar -czf "$out/policies.tar.gz" $best)
   for f in "$base"/logs/*.log; do echo "== $f"; grep -v '^WARNING\|^I0000\|^W0000' "$f" | tail -n 6 || true; done ;;
+watch)
+  out=${2:?dir}; n=${3:?times}
+  for _ in $(seq "$n"); do sleep 55; bash "$0" collect "$out" > "$out/collect.txt" 2>&1; done
+  tail -n 60 "$out/collect.txt" ;;
 ingest)
   src=${2:?dir}; tmp=$(mktemp -d); tar -xzf "$src/runs.tar.gz" -C "$tmp"
   [ -f "$src/policies.tar.gz" ] && tar -xzf "$src/policies.tar.gz" -C "$tmp/runs"
