@@ -62,9 +62,11 @@ bc)
   echo "started BC: $*; logs in $base/logs" ;;
 collect)
   out=${2:?dir}; mkdir -p "$out"
-  tar -czf "$out/runs.tar.gz" --exclude='*.npz' --exclude='checkpoints' --exclude='*.mp4' -C "$base" runs logs
+  # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one
+  tar -czf "$out/runs.tar.gz.tmp" --exclude='*.npz' --exclude='checkpoints' --exclude='*.mp4' -C "$base" runs logs
+  mv "$out/runs.tar.gz.tmp" "$out/runs.tar.gz"
   best=$(cd "$base/runs" && compgen -G "*_expert_gpu_*/policies/lane*_best.npz" || true)
-  [ -z "$best" ] || (cd "$base/runs" && tar -czf "$out/policies.tar.gz" $best)
+  [ -z "$best" ] || { (cd "$base/runs" && tar -czf "$out/policies.tar.gz.tmp" $best) && mv "$out/policies.tar.gz.tmp" "$out/policies.tar.gz"; }
   for f in "$base"/logs/*.log; do echo "== $f"; grep -v '^WARNING\|^I0000\|^W0000' "$f" | tail -n 6 || true; done ;;
 watch)
   out=${2:?dir}; n=${3:?times}
