@@ -21,6 +21,22 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 base=/tmp/laifo_runs
+# One run, in the foreground; no evaluation videos: what comes back from a lent machine is the small files.
+one() {  # TASK ALGO MEM_FRACTION STARTED [train.py options]
+  local task=$1 algo=$2 mem=$3 started=$4; shift 4
+  XLA_PYTHON_CLIENT_MEM_FRACTION=$mem python train.py --env "$task" --algo "$algo" "$@" --device gpu \
+    --video-every 0 --out-dir "$base/runs/${task}_${algo}_gpu_$started" > "$base/logs/${task}_${algo}.log" 2>&1
+}
+# One detached run of ALGO per task, all started in the same minute.
+detach_each() {  # ALGO MEM_FRACTION "train.py options" TASK...
+  local algo=$1 mem=$2 options=$3 started; shift 3
+  [ $# -gt 0 ] || { echo "$algo: name at least one task" >&2; exit 2; }
+  mkdir -p "$base/logs"; started=$(date -u +%Y%m%d_%H%M)
+  for task in "$@"; do
+    setsid nohup bash "$0" one "$task" "$algo" "$mem" "$started" $options > /dev/null 2>&1 < /dev/null &
+  done
+  echo "started $algo: $*; logs in $base/logs"
+}
 case "${1:-}" in
 start)
   task=${2:?task}; seeds=${3:-3}; slots=${4:-1000000}
@@ -29,37 +45,20 @@ start)
     > "$base/logs/pipeline.log" 2>&1 < /dev/null &
   echo "started $task: LAIfO, LAIL and BC, $seeds seed(s) each; logs in $base/logs" ;;
 pipeline)
-  task=$2; seeds=$3; slots=$4; started=$5
-  one() {  # ALGO MEM_FRACTION; no evaluation videos: what comes back from a lent machine is the small files
-    XLA_PYTHON_CLIENT_MEM_FRACTION=$2 python train.py --env "$task" --algo "$1" --num-seeds "$seeds" \
-      --replay-capacity "$slots" --device gpu --video-every 0 --out-dir "$base/runs/${task}_$1_gpu_$started" \
-      > "$base/logs/${task}_$1.log" 2>&1
-  }
-  one laifo 0.35 &
+  task=$2; seeds=$3; slots=$4; started=$5; options=(--num-seeds "$seeds" --replay-capacity "$slots")
+  one "$task" laifo 0.35 "$started" "${options[@]}" &
   # LAIL and BC start once LAIfO has rendered (and atomically written) the expert videos they share.
   for _ in $(seq 600); do compgen -G "experts/${task}_*.npz" > /dev/null && break; sleep 2; done
-  one lail 0.35 &
-  one bc 0.1 &
+  one "$task" lail 0.35 "$started" "${options[@]}" &
+  one "$task" bc 0.1 "$started" "${options[@]}" &
   wait ;;
+one)  # internal: detach_each's runs
+  shift; one "$@" ;;
 experts)
-  shift; [ $# -gt 0 ] || { echo "experts: name at least one task" >&2; exit 2; }
-  mkdir -p "$base/logs"; started=$(date -u +%Y%m%d_%H%M)
-  for task in "$@"; do
-    XLA_PYTHON_CLIENT_MEM_FRACTION=0.05 setsid nohup python train.py --env "$task" --algo expert --hidden-dim 256 \
-      --batch-size 1024 --num-worlds 16 --sweep lr=1e-4,3e-4 --frames 1000000 --eval-every-frames 20000 \
-      --num-eval-episodes 20 --device gpu --video-every 0 --out-dir "$base/runs/${task}_expert_gpu_$started" \
-      > "$base/logs/${task}_expert.log" 2>&1 < /dev/null &
-  done
-  echo "started experts: $*; logs in $base/logs" ;;
-bc)
-  shift; [ $# -gt 0 ] || { echo "bc: name at least one task" >&2; exit 2; }
-  mkdir -p "$base/logs"; started=$(date -u +%Y%m%d_%H%M)
-  for task in "$@"; do  # renders the task's expert videos first where they are missing
-    XLA_PYTHON_CLIENT_MEM_FRACTION=0.1 setsid nohup python train.py --env "$task" --algo bc --num-seeds 3 \
-      --device gpu --video-every 0 --out-dir "$base/runs/${task}_bc_gpu_$started" \
-      > "$base/logs/${task}_bc.log" 2>&1 < /dev/null &
-  done
-  echo "started BC: $*; logs in $base/logs" ;;
+  detach_each expert 0.05 "--hidden-dim 256 --batch-size 1024 --num-worlds 16 --sweep lr=1e-4,3e-4 --frames 1000000
+    --eval-every-frames 20000 --num-eval-episodes 20" "${@:2}" ;;
+bc)  # each renders its task's expert videos first where they are missing
+  detach_each bc 0.1 "--num-seeds 3" "${@:2}" ;;
 collect)
   out=${2:?dir}; mkdir -p "$out"
   # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one
