@@ -3,7 +3,9 @@
 One `Env` steps N worlds of one task with one jitted function. Physics runs through
 `mjx.step` with the Warp implementation; pixels come from MuJoCo Warp's batch ray
 tracer (`mjx.refit_bvh` / `mjx.render`), so the whole step, render included, stays on
-the device and inside `jax.jit` / `lax.scan`.
+the device and inside `jax.jit` / `lax.scan`. An env that does not render can step
+with MJX's JAX implementation instead (`physics_impl="jax"`): on a CPU, Warp's kernels
+step these models ~40x slower than it.
 
 A `Task` supplies what differs between dm_control tasks: the model, the reset
 distribution, the flat state observation and the reward. Each domain module
@@ -25,6 +27,7 @@ from mujoco.mjx import mjxw_types
 FRAME_SIZE = 84
 FRAME_STACK = 3
 EPISODE_STEPS = 1000
+PHYSICS_IMPLS = ("warp", "jax")
 
 
 class Task(abc.ABC):
@@ -103,15 +106,17 @@ def acceleration_sensor_mask(model: mujoco.MjModel) -> np.ndarray:
 
 
 def select_worlds(mask: jax.Array, new: mjx.Data, old: mjx.Data) -> mjx.Data:
-    """Per-world `where(mask, new, old)` over a batched Warp `Data`.
+    """Per-world `where(mask, new, old)` over a batched `Data`.
 
     Fields Warp shares across worlds (the contact and constraint buffers) are not
-    per-world and are taken from `old`; the next forward pass rebuilds them.
+    per-world and are taken from `old`; the next forward pass rebuilds them. Every field
+    of the JAX implementation's data is per-world.
     """
+    shared = mjxw_types._BATCH_DIM["Data"] if new.impl == mjx.Impl.WARP else {}  # pylint: disable=protected-access
 
     def pick(path, n, o):
         field = mjx.tree_path_to_attr_str(path)
-        if not mjxw_types._BATCH_DIM["Data"].get(field, True):  # pylint: disable=protected-access
+        if not shared.get(field, True):
             return o
         m = mask.reshape(mask.shape + (1,) * (n.ndim - mask.ndim))
         return jnp.where(m, n, o)
@@ -120,18 +125,25 @@ def select_worlds(mask: jax.Array, new: mjx.Data, old: mjx.Data) -> mjx.Data:
 
 
 class Physics:
-    """The batched MJX model of one task: N worlds, stepped and forwarded together."""
+    """The batched MJX model of one task: N worlds, stepped and forwarded together, by
+    MuJoCo Warp (`impl="warp"`) or by MJX's JAX implementation (`impl="jax"`)."""
 
-    def __init__(self, task: Task, num_worlds: int):
+    def __init__(self, task: Task, num_worlds: int, impl: str = "warp"):
+        if impl not in PHYSICS_IMPLS:
+            raise ValueError(f"Physics impl must be one of {PHYSICS_IMPLS}, got {impl!r}.")
         self.model = task.model
         self.num_worlds = num_worlds
+        self.impl = impl
         self.naconmax = num_worlds * task.contacts_per_world
         self.njmax = task.constraints_per_world
-        self.mx = mjx.put_model(self.model, impl="warp")
+        self.mx = mjx.put_model(self.model, impl=impl)
 
     def blank(self) -> mjx.Data:
         """Fresh batched data at the model's default state (not forwarded)."""
-        make = lambda _: mjx.make_data(self.model, impl="warp", naconmax=self.naconmax, njmax=self.njmax)
+        if self.impl == "warp":
+            make = lambda _: mjx.make_data(self.model, impl="warp", naconmax=self.naconmax, njmax=self.njmax)
+        else:
+            make = lambda _: mjx.make_data(self.model, impl="jax")
         return jax.vmap(make)(jnp.arange(self.num_worlds))
 
     def set_state(self, qpos=None, qvel=None, act=None) -> mjx.Data:
@@ -157,6 +169,8 @@ class Physics:
     def in_contact(self, d: mjx.Data) -> jax.Array:
         """[N] bool: the world has at least one active contact (dm_control's `ncon > 0`)."""
         impl = d._impl  # pylint: disable=protected-access
+        if self.impl == "jax":  # a slot per candidate pair, in contact within its margin
+            return jnp.any(impl.contact.dist < impl.contact.includemargin, axis=-1)
         active = jnp.arange(impl.contact__worldid.shape[0]) < impl.nacon[0]
         counts = jnp.zeros(self.num_worlds, jnp.int32).at[impl.contact__worldid].add(active.astype(jnp.int32))
         return counts > 0
@@ -222,7 +236,8 @@ class Env:
     cannot be vmapped over an extra axis; batch more worlds instead.
 
     With `render=False` no render context is made and `pixels`/`last_frame` are empty
-    (for state-based agents and experts).
+    (for state-based agents and experts). `physics_impl` picks MJX's implementation,
+    "warp" or "jax" (rendering needs "warp").
 
     `devices`: the env is one shard of a `shard_map` over mesh axis `axis_name` of these
     JAX devices, each running `num_worlds` worlds of its own. A Warp render context's
@@ -233,15 +248,19 @@ class Env:
 
     def __init__(self, task: Task, num_worlds: int, render: bool = True,
                  frame_size: int = FRAME_SIZE, frame_stack: int = FRAME_STACK,
-                 episode_steps: int = EPISODE_STEPS, devices=None, axis_name: str = "lanes"):
+                 episode_steps: int = EPISODE_STEPS, devices=None, axis_name: str = "lanes",
+                 physics_impl: str = "warp"):
         if num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {num_worlds}.")
+        if render and physics_impl != "warp":
+            raise ValueError(f"Rendering needs MuJoCo Warp's data: pass physics_impl='warp' "
+                             f"(or render=False), not {physics_impl!r}.")
         self.task = task
         self.num_worlds = num_worlds
         self.frame_size = frame_size
         self.frame_stack = frame_stack
         self.episode_steps = episode_steps
-        self.physics = Physics(task, num_worlds)
+        self.physics = Physics(task, num_worlds, physics_impl)
         model = task.model
         self.action_size = model.nu
         self.ctrl_low = jnp.asarray(model.actuator_ctrlrange[:, 0], jnp.float32)

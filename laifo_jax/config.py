@@ -34,6 +34,7 @@ def run_algo_name(algo: str, observation: str) -> str:
 
 OBSERVATIONS = ("pixels", "states")
 CONV_DTYPES = ("float32", "bfloat16")
+PHYSICS = ("warp", "jax")  # MJX implementations (envs.core.PHYSICS_IMPLS)
 
 # Per-task settings of the reference's task/*.yaml files: which std-schedule group a task
 # belongs to (easy 100k, medium 500k, hard 2M steps) and the task-specific overrides.
@@ -87,6 +88,10 @@ class Config:
     algo: str = "laifo"  # "laifo": D on (z, z') ; "lail": D on (z, a), needs expert actions; "rl"; "bc"; "patchail"
     observation: str = "pixels"  # "pixels": frame stacks + conv encoder; "states": z = state (DAC/DACfO)
     task_reward: bool = False  # RL+V-IfO: add the n-step task reward to the imitation reward ("rl": always)
+    # MJX's implementation: "warp" (MuJoCo Warp, which renders) or "jax", for observation="states"
+    # on a CPU, where Warp's kernels step these models ~40x slower (walker, 4 worlds, a control
+    # step: 367 vs 9 ms on one core) and make state-based training (experts, DAC) physics-bound.
+    physics: str = "warp"
 
     # networks
     feature_dim: int = 50
@@ -146,6 +151,11 @@ class Config:
             fail("conv_dtype", f"one of {CONV_DTYPES}", "pass conv_dtype='float32' (the paper's)")
         if self.observation not in OBSERVATIONS:
             fail("observation", f"one of {OBSERVATIONS}", "pass observation='pixels' or 'states'")
+        if self.physics not in PHYSICS:
+            fail("physics", f"one of {PHYSICS}", "pass physics='warp'")
+        if self.physics == "jax" and self.observation == "pixels":
+            fail("physics", "'warp' with observation='pixels' (the renderer needs MuJoCo Warp's data)",
+                 "pass physics='warp', or physics='jax' only for state-based algos (expert, dac, dacfo)")
         if not isinstance(self.task_name, str) or not self.task_name:
             fail("task_name", "a non-empty str like 'walker_walk'", "pass task_name=...")
         for name in ("task_reward", "augment"):

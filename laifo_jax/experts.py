@@ -185,8 +185,9 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
     task = cfg.task_name
     progress(f"{task}: best policy {path} (training eval {policy.meta['eval_return']:.1f} at frame "
              f"{policy.meta['frames']:,}); measuring {episodes} episodes")
+    # in the physics it trained in; dm_control's own env measures it again below
     returns = episode_returns(task, saved_policy(path, task), episodes, jax.random.key(12345), cfg.episode_steps,
-                              progress=progress)
+                              progress=progress, physics_impl=cfg.physics)
     out = out or str(shipped_policy_path(task))
     if os.path.exists(out) and not force:
         old = load_policy(out).meta.get("expert_return_mean", -np.inf)

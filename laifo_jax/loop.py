@@ -182,7 +182,8 @@ class Trainer:
         self.pixels = config.observation == "pixels"
         on_mesh = dict(devices=list(self.mesh.devices), axis_name="lanes") if self.mesh is not None else {}
         make = lambda n: envs.make(config.task_name, n, render=self.pixels, frame_size=config.frame_size,
-                                   frame_stack=config.frame_stack, episode_steps=config.episode_steps, **on_mesh)
+                                   frame_stack=config.frame_stack, episode_steps=config.episode_steps,
+                                   physics_impl=config.physics, **on_mesh)
         # Each device steps and renders only its own lanes' worlds.
         self.env = make(self.local_lanes * w)
         self.eval_env = make(self.local_lanes * config.num_eval_episodes)

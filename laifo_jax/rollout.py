@@ -87,10 +87,11 @@ def rollout(task: str, policy: Policy, num_episodes: int, key: jax.Array, episod
 
 
 def episode_returns(task: str, policy: Policy, num_episodes: int, key: jax.Array,
-                    episode_steps: int = 1000, progress: Optional[Progress] = None) -> np.ndarray:
-    """[num_episodes] returns of a state-based `policy`, without rendering (same episodes as
-    `rollout` with the same key: rendering does not touch the physics)."""
-    env = envs.make(task, num_episodes, render=False, episode_steps=episode_steps)
+                    episode_steps: int = 1000, progress: Optional[Progress] = None,
+                    physics_impl: str = "warp") -> np.ndarray:
+    """[num_episodes] returns of a state-based `policy`, without rendering (with Warp physics,
+    the same episodes as `rollout` with the same key: rendering does not touch the physics)."""
+    env = envs.make(task, num_episodes, render=False, episode_steps=episode_steps, physics_impl=physics_impl)
     _, rewards = _run(env, policy, key, episode_steps, lambda s, action: s.reward, progress, f"episodes {task}")
     return rewards.sum(axis=0)
 

@@ -46,7 +46,7 @@ def test_for_task_overrides_and_errors():
     ("algo", "gail"), ("conv_dtype", "float16"), ("n_step", 0), ("batch_size", 2.5), ("feature_dim", -1), ("lr", 0.0),
     ("critic_target_tau", 0.0), ("critic_target_tau", 1.5), ("discount", 1.2), ("grad_penalty", -1.0),
     ("augment", "yes"), ("stddev_clip", -0.1), ("seed_frames", -5), ("frame_stack", True),
-    ("task_name", ""),
+    ("task_name", ""), ("physics", "c"), ("physics", "jax"),  # "jax" cannot render pixels
 ])
 def test_validation_names_field(field, value):
     with pytest.raises(ValueError, match=rf"Config\.{field}="):

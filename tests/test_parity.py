@@ -103,12 +103,17 @@ def test_reset_states_inside_dm_control_ranges(task_and_physics):
     assert np.ptp(ours, axis=0).max() > 1e-3
 
 
-@pytest.mark.parametrize("task_name", ALL_TASKS)
-def test_dynamics_track_mujoco_c(task_name):
+# MJX's JAX implementation (Config.physics="jax", state-based training on a CPU), checked on
+# domains with contacts: hopper's floor, finger's spinner and its contact-free resets.
+JAX_PHYSICS_TASKS = ["hopper_stand", "finger_spin"]
+
+
+@pytest.mark.parametrize("task_name,impl", [(t, "warp") for t in ALL_TASKS] + [(t, "jax") for t in JAX_PHYSICS_TASKS])
+def test_dynamics_track_mujoco_c(task_name, impl):
     n_worlds, n_steps = 4, 20
     task = envs.make_task(task_name)
     model = task.model
-    physics = core.Physics(task, n_worlds)
+    physics = core.Physics(task, n_worlds, impl)
     states = ref.rollout_states(task.suite, n_worlds)
     rng = np.random.default_rng(0)
     lo, hi = model.actuator_ctrlrange.T
@@ -140,4 +145,37 @@ def test_dynamics_track_mujoco_c(task_name):
     got = np.asarray(ours(states, jnp.asarray(actions)))
     tol = DYNAMICS_QPOS_TOL[task.suite[0]]
     err = np.abs(got - want).max()
-    assert err <= tol, f"{task_name}: max |qpos - mj_step qpos| = {err:.2e} > {tol:.0e} after {n_steps} steps"
+    print(f"{task_name} ({impl}): max |qpos - mj_step qpos| = {err:.2e}")
+    assert err <= tol, f"{task_name} ({impl}): max |qpos - mj_step qpos| = {err:.2e} > {tol:.0e} after {n_steps} steps"
+
+
+@pytest.mark.parametrize("task_name", JAX_PHYSICS_TASKS)
+def test_jax_physics_contacts_and_resets(task_name):
+    """The JAX implementation finds contact where Warp does (rejection-sampled resets rely
+    on it), and its episode starts fall inside dm_control's range."""
+    task = envs.make_task(task_name)
+    warp, jaxp = core.Physics(task, N_STATES, "warp"), core.Physics(task, N_STATES, "jax")
+    states = ref.rollout_states(task.suite, N_STATES)
+
+    def contact(physics):
+        d = physics.set_state(jnp.asarray(states["qpos"]), jnp.asarray(states["qvel"]))
+        return np.asarray(jax.jit(lambda d: physics.in_contact(physics.forward(d)))(d))
+
+    want = contact(warp)
+    assert 0 < want.sum() < N_STATES  # some states touch, some do not
+    np.testing.assert_array_equal(contact(jaxp), want)
+    keys = jax.random.split(jax.random.key(3), N_STATES)
+    start = jax.jit(task.initialize, static_argnums=0)(jaxp, keys)
+    assert not np.asarray(jaxp.in_contact(start)).any()
+    theirs = ref.reset_states(task.suite, N_STATES)
+    lo, hi = theirs.min(0), theirs.max(0)
+    slack = 0.1 * (hi - lo) + 1e-3
+    ours = np.asarray(start.qpos)
+    assert not ((ours < lo - slack) | (ours > hi + slack)).any()
+
+
+def test_rendering_needs_warp_physics():
+    with pytest.raises(ValueError, match="physics_impl='warp'"):
+        envs.make("cartpole_swingup", 2, render=True, physics_impl="jax")
+    with pytest.raises(ValueError, match="Physics impl must be one of"):
+        core.Physics(envs.make_task("cartpole_swingup"), 2, "c")
