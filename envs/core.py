@@ -5,7 +5,7 @@ One `Env` steps N worlds of one task with one jitted function. Physics runs thro
 tracer (`mjx.refit_bvh` / `mjx.render`), so the whole step, render included, stays on
 the device and inside `jax.jit` / `lax.scan`. An env that does not render can step
 with MJX's JAX implementation instead (`physics_impl="jax"`): on a CPU, Warp's kernels
-step these models ~40x slower than it.
+step these models 10-25x slower than it.
 
 A `Task` supplies what differs between dm_control tasks: the model, the reset
 distribution, the flat state observation and the reward. Each domain module

@@ -89,8 +89,8 @@ class Config:
     observation: str = "pixels"  # "pixels": frame stacks + conv encoder; "states": z = state (DAC/DACfO)
     task_reward: bool = False  # RL+V-IfO: add the n-step task reward to the imitation reward ("rl": always)
     # MJX's implementation: "warp" (MuJoCo Warp, which renders) or "jax", for observation="states"
-    # on a CPU, where Warp's kernels step these models ~40x slower (walker, 4 worlds, a control
-    # step: 367 vs 9 ms on one core) and make state-based training (experts, DAC) physics-bound.
+    # on a CPU, where Warp's kernels step these models 10-25x slower (Env.step, 4 worlds: walker
+    # 275 vs 11 ms, hopper 101 vs 9.5 ms) and make state-based training (experts, DAC) physics-bound.
     physics: str = "warp"
 
     # networks
