@@ -140,10 +140,9 @@ class Physics:
 
     def blank(self) -> mjx.Data:
         """Fresh batched data at the model's default state (not forwarded)."""
-        if self.impl == "warp":
-            make = lambda _: mjx.make_data(self.model, impl="warp", naconmax=self.naconmax, njmax=self.njmax)
-        else:
-            make = lambda _: mjx.make_data(self.model, impl="jax")
+        # only Warp preallocates contact and constraint buffers
+        sizes = dict(naconmax=self.naconmax, njmax=self.njmax) if self.impl == "warp" else {}
+        make = lambda _: mjx.make_data(self.model, impl=self.impl, **sizes)
         return jax.vmap(make)(jnp.arange(self.num_worlds))
 
     def set_state(self, qpos=None, qvel=None, act=None) -> mjx.Data:

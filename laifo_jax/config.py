@@ -34,7 +34,7 @@ def run_algo_name(algo: str, observation: str) -> str:
 
 OBSERVATIONS = ("pixels", "states")
 CONV_DTYPES = ("float32", "bfloat16")
-PHYSICS = ("warp", "jax")  # MJX implementations (envs.core.PHYSICS_IMPLS)
+PHYSICS = ("warp", "jax")  # envs.core.PHYSICS_IMPLS, repeated: Config imports neither JAX nor MuJoCo
 
 # Per-task settings of the reference's task/*.yaml files: which std-schedule group a task
 # belongs to (easy 100k, medium 500k, hard 2M steps) and the task-specific overrides.

@@ -88,10 +88,8 @@ def test_reward_and_observation_match_dm_control(task_and_physics):
     assert np.ptp(want_obs, axis=0).max() > 0
 
 
-def test_reset_states_inside_dm_control_ranges(task_and_physics):
-    task, physics = task_and_physics
-    keys = jax.random.split(jax.random.key(3), physics.num_worlds)  # one per world
-    ours = np.asarray(jax.jit(task.initialize, static_argnums=0)(physics, keys).qpos)
+def _assert_inside_dm_control_resets(task, ours):
+    """Episode-start qpos `ours` [N_STATES, nq] fall inside the range of dm_control's."""
     theirs = ref.reset_states(task.suite, N_STATES)
     lo, hi = theirs.min(0), theirs.max(0)
     slack = 0.1 * (hi - lo) + 1e-3
@@ -99,6 +97,13 @@ def test_reset_states_inside_dm_control_ranges(task_and_physics):
     assert not outside.any(), (
         f"{task.name}: reset qpos outside dm_control's range at coordinates "
         f"{np.unique(np.argwhere(outside)[:, 1])}: ours [{ours.min(0)}, {ours.max(0)}] vs [{lo}, {hi}]")
+
+
+def test_reset_states_inside_dm_control_ranges(task_and_physics):
+    task, physics = task_and_physics
+    keys = jax.random.split(jax.random.key(3), physics.num_worlds)  # one per world
+    ours = np.asarray(jax.jit(task.initialize, static_argnums=0)(physics, keys).qpos)
+    _assert_inside_dm_control_resets(task, ours)
     # randomised, as dm_control's resets are
     assert np.ptp(ours, axis=0).max() > 1e-3
 
@@ -145,7 +150,6 @@ def test_dynamics_track_mujoco_c(task_name, impl):
     got = np.asarray(ours(states, jnp.asarray(actions)))
     tol = DYNAMICS_QPOS_TOL[task.suite[0]]
     err = np.abs(got - want).max()
-    print(f"{task_name} ({impl}): max |qpos - mj_step qpos| = {err:.2e}")
     assert err <= tol, f"{task_name} ({impl}): max |qpos - mj_step qpos| = {err:.2e} > {tol:.0e} after {n_steps} steps"
 
 
@@ -167,11 +171,7 @@ def test_jax_physics_contacts_and_resets(task_name):
     keys = jax.random.split(jax.random.key(3), N_STATES)
     start = jax.jit(task.initialize, static_argnums=0)(jaxp, keys)
     assert not np.asarray(jaxp.in_contact(start)).any()
-    theirs = ref.reset_states(task.suite, N_STATES)
-    lo, hi = theirs.min(0), theirs.max(0)
-    slack = 0.1 * (hi - lo) + 1e-3
-    ours = np.asarray(start.qpos)
-    assert not ((ours < lo - slack) | (ours > hi + slack)).any()
+    _assert_inside_dm_control_resets(task, np.asarray(start.qpos))
 
 
 def test_rendering_needs_warp_physics():
