@@ -30,7 +30,8 @@ actor of each lane after its latest and its best evaluation, rewritten as the ru
 `python -m laifo_jax.rollout --policy` rolls them out into expert data).
 `--checkpoint-every` and SIGINT/SIGTERM write checkpoints/ of the whole training state;
 `--resume OUT_DIR` goes on from the newest one exactly. `--devices D` splits the lanes
-over D local GPUs (default: as many as divide the lanes evenly).
+over D local GPUs (default: as many as divide the lanes evenly). `kill -USR1` prints the
+Python stacks of a running train.py to its stderr.
 """
 
 from __future__ import annotations
@@ -295,4 +296,9 @@ def _saved_best(out_dir: str, lane: int) -> float:
 
 
 if __name__ == "__main__":
+    import faulthandler
+    import signal
+
+    # `kill -USR1 PID` prints every thread's Python stack to stderr: where a detached run waits.
+    faulthandler.register(signal.SIGUSR1)
     main()

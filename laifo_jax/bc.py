@@ -61,7 +61,7 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
     """`config.bc_steps` BC steps per lane (lanes vmapped), evaluated with `trainer.evaluate`
     at step 0 and 10 times along the way. Rows of `log` count gradient steps as frames.
     Returns (final vmapped AgentState, history)."""
-    from laifo_jax.loop import lane_keys_and_hparams
+    from laifo_jax.loop import lane_keys_and_hparams, over_lanes
 
     k = len(lane_info)
     keys, hparams = lane_keys_and_hparams(key, lane_info)
@@ -69,12 +69,16 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
     state = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *[init_lane(kk) for kk in keys])
     state = state.replace(hparams={**state.hparams, **hparams})
 
+    # The lanes' steps run as the trainer's updates do (`lane_updates`): vmapped conv weights
+    # are grouped convolutions, slow on the GPU.
+    lanes_step = over_lanes(bc_step, trainer.lane_updates)
+
     def run_chunk(s, kk, data, n):
         def one(carry, _):
             s, kk = carry
             ks = jax.vmap(lambda x: jax.random.split(x, 3))(kk)
             batch = jax.vmap(expert_sample, (None, 0, None))(data, ks[:, 1], config.batch_size)
-            s, metrics = jax.vmap(bc_step)(s, batch, ks[:, 2])
+            s, metrics = lanes_step(s, batch, ks[:, 2])
             return (s, ks[:, 0]), metrics
         return jax.lax.scan(one, (s, kk), None, length=n)
 

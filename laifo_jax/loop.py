@@ -133,6 +133,14 @@ def default_lane_updates(config: Config) -> str:
     return "map" if config.observation == "pixels" else "vmap"
 
 
+def over_lanes(fn: Callable, lane_updates: str) -> Callable:
+    """`fn` over the leading (lane) axis of each of its arguments, as `lane_updates` says:
+    vmapped, or one lane after the other by `lax.map`."""
+    if lane_updates == "map":
+        return lambda *args: jax.lax.map(lambda a: fn(*a), args)
+    return jax.vmap(fn)
+
+
 def _updates_schedule(config: Config) -> tuple[int, int]:
     """(updates per update step, env steps between update steps)."""
     w, ue = config.num_worlds, config.update_every
@@ -303,9 +311,8 @@ class Trainer:
             batch = jax.vmap(replay_lib.sample, (0, 0, None))(buf, ks[:, 0], cfg.batch_size)
             expert_batch = None if expert is None else jax.vmap(
                 replay_lib.expert_sample, (None, 0, None))(expert, ks[:, 1], cfg.batch_size)
-            if self.lane_updates == "map":
-                return jax.lax.map(lambda a: agent_lib.update(*a, frame), (agents, batch, expert_batch, ks[:, 2]))
-            return jax.vmap(agent_lib.update, (0, 0, 0, 0, None))(agents, batch, expert_batch, ks[:, 2], frame)
+            update = over_lanes(lambda a, b, e, k: agent_lib.update(a, b, e, k, frame), self.lane_updates)
+            return update(agents, batch, expert_batch, ks[:, 2])
 
         keys = jax.vmap(lambda kk: jax.random.split(kk, self.updates_per_step))(keys)  # [K, U]
         agents, metrics = jax.lax.scan(one, agents, jnp.swapaxes(keys, 0, 1))

@@ -10,7 +10,7 @@ import pytest
 
 import train
 from laifo_jax import agent as agent_lib
-from laifo_jax import bc
+from laifo_jax import bc, loop
 from laifo_jax.config import Config
 from laifo_jax.replay import ExpertTransition
 from tests.test_train import TASK, TINY, expert_file  # noqa: F401  (fixture)
@@ -61,6 +61,21 @@ def test_bc_step_has_no_noise_and_no_shifts():
     b, _ = bc.bc_step(state, batch, jax.random.key(2))
     for x, y in zip(jax.tree_util.tree_leaves((a.encoder, a.actor)), jax.tree_util.tree_leaves((b.encoder, b.actor))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_bc_lanes_mapped_match_lanes_vmapped():
+    # BC runs its lanes as the trainer's updates do; lax.map (pixels' default) and vmap agree.
+    _, state = tiny_state()
+    states = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), state)
+    b = fixed_batch()
+    batches = ExpertTransition(obs=jnp.stack([b.obs, b.obs[::-1]]), next_obs=None,
+                               action=jnp.stack([b.action, -b.action]))
+    keys = jax.random.split(jax.random.key(3), 2)
+    mapped, m_map = jax.jit(loop.over_lanes(bc.bc_step, "map"))(states, batches, keys)
+    vmapped, m_vmap = jax.jit(loop.over_lanes(bc.bc_step, "vmap"))(states, batches, keys)
+    assert m_map["bc_loss"].shape == (2,) and m_map["bc_loss"][0] != m_map["bc_loss"][1]
+    for x, y in zip(jax.tree_util.tree_leaves((mapped, m_map)), jax.tree_util.tree_leaves((vmapped, m_vmap))):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
 
 
 def test_bc_needs_expert_actions():
