@@ -58,9 +58,9 @@ def bc_step(state: AgentState, batch: ExpertTransition, key: jax.Array):
 
 def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list[dict], log=None,
           progress: Optional[Callable[[str], None]] = None, on_eval=None):
-    """`config.bc_steps` BC steps per lane (lanes vmapped), evaluated with `trainer.evaluate`
-    at step 0 and 10 times along the way. Rows of `log` count gradient steps as frames.
-    Returns (final vmapped AgentState, history)."""
+    """`config.bc_steps` BC steps per lane (lanes run as `trainer.lane_updates` says), evaluated
+    with `trainer.evaluate` at step 0 and 10 times along the way. Rows of `log` count gradient
+    steps as frames. Returns (final AgentState, stacked over lanes; history)."""
     from laifo_jax.loop import lane_keys_and_hparams, over_lanes
 
     k = len(lane_info)
