@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 import laifo_jax as lj
+from laifo_jax.loop import over_lanes
 
 
 def main(argv=None):
@@ -69,13 +70,11 @@ def main(argv=None):
     for k in args.lanes:
         states = jax.vmap(lambda kk: lj.init(cfg, kk, cfg.obs_shape, a_dim))(jax.random.split(jax.random.key(6), k))
         stack = lambda x: jnp.stack([x] * k)
-        ms, _ = timeit(jax.jit(jax.vmap(lj.update)), states, jax.tree_util.tree_map(stack, batch),
-                       jax.tree_util.tree_map(stack, ebatch), jax.random.split(jax.random.key(7), k))
-        rows.append((f"update vmapped over {k} lanes (per call)", ms))
-        one_by_one = jax.jit(lambda *a: jax.lax.map(lambda x: lj.update(*x), a))
-        ms, _ = timeit(one_by_one, states, jax.tree_util.tree_map(stack, batch),
-                       jax.tree_util.tree_map(stack, ebatch), jax.random.split(jax.random.key(7), k))
-        rows.append((f"update over {k} lanes by lax.map, one after the other (per call)", ms))
+        for lane_updates, name in (("vmap", f"update vmapped over {k} lanes (per call)"),
+                                   ("map", f"update over {k} lanes by lax.map, one after the other (per call)")):
+            ms, _ = timeit(jax.jit(over_lanes(lj.update, lane_updates)), states, jax.tree_util.tree_map(stack, batch),
+                           jax.tree_util.tree_map(stack, ebatch), jax.random.split(jax.random.key(7), k))
+            rows.append((name, ms))
     peak = common.peak_memory_gb()
     device = common.device_name()
     lines = [f"| {name} | {ms:.3f} | {1e3 / ms:,.0f} |" for name, ms in rows]
