@@ -5,7 +5,9 @@
 Every directory under `results/` holding a `metrics.csv` and `config.json` (as train.py
 writes them) is a run. Lanes are grouped by task and algorithm (the `train.py --algo`
 name, with "_no_gp" for a zero gradient penalty and "+reward" for the RL+V-IfO
-objective), over every run of that pair, so seeds may come from several runs. Writes
+objective), card and setting, over every run of that task and algorithm, so seeds may come
+from several runs; lanes that differ in a hyperparameter (a sweep's values, two runs'
+learning rates) are rows of their own, the setting column naming the values. Writes
 `results/README.md` (final return mean +- std over lanes next to the paper's value,
 return normalised by the expert, frames and wall-clock to 75% of the expert return, card
 and date; each run's exact commands below the table) and `results/plots/TASK.png` (return
@@ -29,6 +31,10 @@ from laifo_jax.config import run_algo_name
 from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF
 
 _THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's return
+# Config fields that do not change what a lane learns: its seed, its budget (the frames column
+# says how far each row got) and how it is evaluated. Lanes that differ only in these are seeds
+# of one setting; a difference in any other field makes rows of their own.
+_NOT_SETTINGS = frozenset({"seed", "num_train_frames", "bc_steps", "eval_every_frames", "num_eval_episodes"})
 
 
 @dataclasses.dataclass
@@ -44,6 +50,7 @@ class Lane:
     target_frames: int
     device: str
     started: str
+    hparams: dict  # the run's config with the lane's swept values, less _NOT_SETTINGS
 
 
 def algo_name(config: dict, lane: dict) -> str:
@@ -76,7 +83,8 @@ def read_run(run_dir: str) -> list[Lane]:
         frames, elapsed, returns = (np.asarray(c) for c in zip(*sorted(rows[i])))
         lanes.append(Lane(run=run_dir, task=config["task_name"], algo=algo_name(config, info), frames=frames,
                           elapsed_s=elapsed, returns=returns, target_frames=int(config[budget]),
-                          device=run.get("device", "unknown"), started=run.get("started", "")[:10]))
+                          device=run.get("device", "unknown"), started=run.get("started", "")[:10],
+                          hparams={k: v for k, v in {**config, **info}.items() if k not in _NOT_SETTINGS}))
     return lanes
 
 
@@ -118,19 +126,40 @@ def _to_threshold(lanes: list[Lane], target: float):
     return out
 
 
+def _value(v) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def grouped(lanes: list[Lane], key) -> dict[tuple, list[Lane]]:
+    """Lanes pooled as seeds: {(*key(lane), setting): lanes}. Within one key, the hyperparameters
+    whose values differ between its lanes split it further, and `setting` names a row's values of
+    them ("lr=0.0003"; "" where nothing differs). Fields some lanes' configs lack (older runs)
+    do not split."""
+    by_key = collections.defaultdict(list)
+    for lane in lanes:
+        by_key[key(lane)].append(lane)
+    out = collections.defaultdict(list)
+    for k, group in by_key.items():
+        shared = set.intersection(*(set(lane.hparams) for lane in group))
+        varied = sorted(f for f in shared if len({json.dumps(lane.hparams[f]) for lane in group}) > 1)
+        for lane in group:
+            out[(*k, ", ".join(f"{f}={_value(lane.hparams[f])}" for f in varied))].append(lane)
+    return dict(out)
+
+
 def _fmt(x: float) -> str:
     return f"{x:.0f}" if abs(x) >= 100 else f"{x:.1f}"
 
 
 def table(lanes: list[Lane]) -> str:
-    groups = collections.defaultdict(list)
-    for lane in lanes:  # lanes of different cards are rows of their own: their wall-clocks differ
-        groups[(lane.task, lane.algo, lane.device)].append(lane)
+    # lanes of different cards are rows of their own: their wall-clocks differ
+    groups = grouped(lanes, lambda lane: (lane.task, lane.algo, lane.device))
     order = {t: i for i, t in enumerate(EXPERT_RETURNS)}
-    lines = ["| task | algo | lanes | frames | final return | paper | paper table | vs paper (paper stds) | "
+    lines = ["| task | algo | setting | lanes | frames | final return | paper | paper table | vs paper (paper stds) | "
              "normalised | to 75% of expert: frames | wall-clock (min) | card | date |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (task, algo, device), group in sorted(groups.items(), key=lambda kv: (order.get(kv[0][0], 99), kv[0])):
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for (task, algo, device, setting), group in sorted(groups.items(),
+                                                       key=lambda kv: (order.get(kv[0][0], 99), kv[0])):
         final = np.array([lane.returns[-1] for lane in group])
         reached = min(int(lane.frames[-1]) for lane in group)
         target = max(lane.target_frames for lane in group)
@@ -151,7 +180,7 @@ def table(lanes: list[Lane]) -> str:
         else:
             f75, t75 = ("not reached" if expert else "-"), "-"
         dates = ", ".join(sorted({lane.started for lane in group if lane.started}))
-        lines.append(f"| {task} | {algo} | {len(group)} | {frames} | {_fmt(final.mean())} +- {_fmt(final.std())} | "
+        lines.append(f"| {task} | {algo} | {setting or '-'} | {len(group)} | {frames} | {_fmt(final.mean())} +- {_fmt(final.std())} | "
                      f"{paper_s} | {TABLE_OF.get(base, '-') if paper else '-'} | {gap} | {norm} | {f75} | {t75} | "
                      f"{device} | {dates} |")
     return "\n".join(lines) + "\n"
@@ -173,13 +202,14 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []
-    by_task = collections.defaultdict(lambda: collections.defaultdict(list))
+    by_task = collections.defaultdict(list)
     for lane in lanes:
-        by_task[lane.task][lane.algo, lane.device].append(lane)
-    for task, curves in sorted(by_task.items()):
+        by_task[lane.task].append(lane)
+    for task, task_lanes in sorted(by_task.items()):
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for (algo, device), group in sorted(curves.items()):
-            label = f"{algo}, {device.split(',')[0]} ({len(group)} lane{'s' if len(group) > 1 else ''})"
+        for (algo, device, setting), group in sorted(grouped(task_lanes, lambda lane: (lane.algo, lane.device)).items()):
+            label = (f"{algo}{f' {setting}' if setting else ''}, {device.split(',')[0]} "
+                     f"({len(group)} lane{'s' if len(group) > 1 else ''})")
             xs, mean, lo, hi = _curve(group, "elapsed_s")
             line, = axes[1].plot(xs / 60.0, mean, label=label)
             axes[1].fill_between(xs / 60.0, lo, hi, color=line.get_color(), alpha=0.2)
@@ -222,7 +252,7 @@ def build(root: str) -> str:
     body = "\n".join([
         "# Results", "",
         "Generated by `python -m laifo_jax.report " + root + "` from the runs below; do not edit by hand.",
-        "Final return: the last evaluation (the run's evaluation episodes, 10 in the paper's protocol, mean action) of each lane, mean +- std over lanes; lanes run on different cards are rows of their own.",
+        "Final return: the last evaluation (the run's evaluation episodes, 10 in the paper's protocol, mean action) of each lane, mean +- std over lanes; lanes run on different cards are rows of their own, and so are lanes that differ in a hyperparameter (setting: the values that differ, a sweep's or two runs'; the commands are below).",
         "vs paper: (our final mean - the paper's mean) / the paper's std over its 6 seeds; within +-1 is within one paper std. A run cut short is compared at the frames it reached.",
         "Normalised: final mean / the expert's return (our shipped expert's measured return where one "
         "exists, else the paper's). 75% columns: first evaluation at >= 75% of that return, averaged over "

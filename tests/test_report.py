@@ -77,6 +77,27 @@ def test_report_keeps_lanes_of_different_cards_apart(tmp_path):
     assert "| 2 | 500 of 1,000 (cut short) | 750 +- 50.0 |" in gpu and "| 1 | 500 of 1,000 (cut short) | 300 +- 0.0 |" in cpu
 
 
+def test_report_keeps_lanes_of_different_hyperparameters_apart(tmp_path):
+    # two runs at lr 1e-4 (seeds 0 and 1, evaluated over different episode counts: still one setting),
+    # one at 3e-4, and one run sweeping lr over its two lanes
+    states = dict(observation="states", augment=False, frame_stack=1)
+    fake_run(tmp_path, "a", "hopper_stand", "rl", [[0, 100]], lr=1e-4, **states)
+    fake_run(tmp_path, "b", "hopper_stand", "rl", [[0, 300]], lane_info=[{"seed": 1}], lr=1e-4,
+             num_eval_episodes=20, **states)
+    fake_run(tmp_path, "c", "hopper_stand", "rl", [[0, 900]], lr=3e-4, **states)
+    fake_run(tmp_path, "sweep", "hopper_stand", "rl", [[0, 50], [0, 700]],
+             lane_info=[{"seed": 0, "lr": 1e-4}, {"seed": 0, "lr": 3e-4}], **states)
+    rows = {line.split("|")[3].strip(): line for line in report.build(str(tmp_path)).splitlines()
+            if line.startswith("| hopper_stand | expert |")}
+    assert sorted(rows) == ["lr=0.0001", "lr=0.0003"]
+    assert "| 3 | 500 of 1,000 (cut short) | 150 +- 108 |" in rows["lr=0.0001"]  # 100, 300, 50
+    assert "| 2 | 500 of 1,000 (cut short) | 800 +- 100 |" in rows["lr=0.0003"]  # 900, 700
+    # one setting throughout: no split, and no setting named
+    fake_run(tmp_path / "one", "a", "hopper_stand", "rl", [[0, 100], [0, 300]], **states)
+    row, = (line for line in report.build(str(tmp_path / "one")).splitlines() if line.startswith("| hopper_stand |"))
+    assert row.startswith("| hopper_stand | expert | - | 2 |")
+
+
 def test_report_counts_bc_in_gradient_steps(tmp_path):
     fake_run(tmp_path, "bc", "cup_catch", "bc", [[0, 500, 900]], bc_steps=1000)  # evaluated at steps 0, 500, 1000
     row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | bc |"))
