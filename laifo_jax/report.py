@@ -170,7 +170,8 @@ def table(lanes: list[Lane]) -> str:
         paper = RESULTS.get(base, {}).get(task) if "+reward" not in algo else None
         paper_s = f"{_fmt(paper[0])} +- {_fmt(paper[1])}" if paper else "-"
         gap = f"{(final.mean() - paper[0]) / paper[1]:+.1f}" if paper and paper[1] > 0 else "-"
-        expert = expert_return(task)
+        # an imitator against the expert it imitates; an expert against the paper's
+        expert = EXPERT_RETURNS.get(task) if algo == "expert" else expert_return(task)
         norm = f"{final.mean() / expert:.2f}" if expert else "-"
         hits = _to_threshold(group, _THRESHOLD * expert) if expert else []
         done = [h for h in hits if h is not None]
@@ -255,7 +256,7 @@ def build(root: str) -> str:
         "Final return: the last evaluation (the run's evaluation episodes, 10 in the paper's protocol, mean action) of each lane, mean +- std over lanes; lanes run on different cards are rows of their own, and so are lanes that differ in a hyperparameter (setting: the values that differ, a sweep's or two runs'; the commands are below).",
         "vs paper: (our final mean - the paper's mean) / the paper's std over its 6 seeds; within +-1 is within one paper std. A run cut short is compared at the frames it reached.",
         "Normalised: final mean / the expert's return (our shipped expert's measured return where one "
-        "exists, else the paper's). 75% columns: first evaluation at >= 75% of that return, averaged over "
+        "exists, else the paper's; expert rows: the paper's expert return). 75% columns: first evaluation at >= 75% of that return, averaged over "
         "the lanes that got there; wall-clock counts from the start of training, evaluations included.", "",
         table(lanes),
         "## Learning curves", "",

@@ -60,7 +60,11 @@ def test_report_normalises_by_the_shipped_experts_measured_return(tmp_path):
     fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700]])
     shipped = load_policy(experts.shipped_policy_path("cartpole_swingup")).meta["expert_return_mean"]
     assert report.expert_return("cartpole_swingup") == shipped
-    assert f"| {700 / shipped:.2f} |" in report.build(str(tmp_path))
+    fake_run(tmp_path, "e", "cartpole_swingup", "rl", [[0, 440.5]], observation="states", augment=False, frame_stack=1)
+    rows = {line.split("|")[2].strip(): line for line in report.build(str(tmp_path)).splitlines()
+            if line.startswith("| cartpole_swingup |")}
+    assert f"| {700 / shipped:.2f} |" in rows["laifo"]
+    assert "| 0.50 |" in rows["expert"]  # an expert against the paper's 881, not against the shipped one
 
 
 def test_report_keeps_lanes_of_different_cards_apart(tmp_path):
