@@ -390,7 +390,8 @@ def randomize_limited_and_rotational_joints(model: mujoco.MjModel, key: jax.Arra
     qpos = jnp.asarray(model.qpos0 if qpos is None else qpos, jnp.float32)
     keys = jax.random.split(key, max(model.njnt, 1))
     for j in range(model.njnt):
-        adr, jtype = model.jnt_qposadr[j], model.jnt_type[j]
+        # as the enum: `in` compares from the enum's side, where a NumPy int never equals it
+        adr, jtype = model.jnt_qposadr[j], mujoco.mjtJoint(model.jnt_type[j])
         lo, hi = model.jnt_range[j]
         k = keys[j]
         if model.jnt_limited[j]:

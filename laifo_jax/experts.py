@@ -12,8 +12,9 @@ over 100 mean-action episodes and stores it as `laifo_jax/expert_policies/TASK.n
 how it was made (frames, training time, card, code version) in its metadata. It also
 measures the same policy over 100 episodes of dm_control's own task (MuJoCo C in float64,
 dm_control's reward and initial states): where the two returns agree, a shortfall against
-the paper's expert is the policy's, not our port's (`crosscheck` adds this to experts
-shipped before it existed).
+the paper's expert is the policy's, not our port's. `measure` measures shipped experts
+again, in both, after a change to the envs (their weights, and so the caches rendered
+from them, stay the same).
 When `train.py` needs expert videos that are not on disk, `ensure_expert_data` renders
 them from the shipped expert through the same envs and renderer as the agent, and caches
 them (atomically) where they were looked for.
@@ -56,7 +57,7 @@ def shipped_tasks() -> list[str]:
 def _shipped_label(source: pathlib.Path) -> str:
     """What expert data rendered from a shipped expert records as its policy: the file's
     name and the digest of its weights, so that a cache made from another version of the
-    policy can be told apart (and one made before its metadata grew, e.g. by `crosscheck`,
+    policy can be told apart (and one made before its metadata grew, e.g. by `measure`,
     cannot)."""
     digest = hashlib.sha256()
     with np.load(source, allow_pickle=False) as z:
@@ -159,10 +160,30 @@ def _dm_control_info(policy, episodes: int, ours: dict, progress: Callable[[str]
     return info
 
 
-def crosscheck(path, episodes: int = 100, progress: Callable[[str], None] = print) -> dict:
-    """Measure a shipped expert in dm_control's own env and add the return to its metadata."""
+def _our_return_info(policy, path, episodes: int, progress: Callable[[str], None]) -> dict:
+    """The metadata of `policy`'s (saved at `path`) return over `episodes` mean-action
+    episodes in our envs, in the physics it trained in; dm_control's own env measures it
+    again in `_dm_control_info`."""
+    from laifo_jax.provenance import device_description
+    from laifo_jax.rollout import episode_returns, saved_policy
+
+    cfg = policy.config
+    returns = episode_returns(cfg.task_name, saved_policy(path, cfg.task_name), episodes, jax.random.key(12345),
+                              cfg.episode_steps, progress=progress, physics_impl=cfg.physics)
+    info = {"expert_return_mean": float(returns.mean()), "expert_return_std": float(returns.std()),
+            "expert_episodes": int(episodes), "measured_on": device_description(),
+            "measured_date": datetime.date.today().isoformat()}
+    progress(f"{cfg.task_name}: expert return over {episodes} episodes {info['expert_return_mean']:.1f} +- "
+             f"{info['expert_return_std']:.1f} (paper {EXPERT_RETURNS.get(cfg.task_name, float('nan')):.0f})")
+    return info
+
+
+def measure(path, episodes: int = 100, progress: Callable[[str], None] = print) -> dict:
+    """Measure a shipped expert again, in our envs and in dm_control's own, into its
+    metadata: after a change to the envs its recorded returns are stale."""
     policy = load_policy(path)
-    info = _dm_control_info(policy, episodes, policy.meta, progress)
+    info = _our_return_info(policy, path, episodes, progress)
+    info.update(_dm_control_info(policy, episodes, info, progress))
     policy.save(path, **info)
     progress(f"wrote {path}")
     return info
@@ -173,8 +194,6 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
     """Measure the best policy of an expert run over `episodes` episodes and store it (by
     default as the package's shipped expert). Refuses to replace a better shipped expert
     unless `force`."""
-    from laifo_jax.rollout import episode_returns, saved_policy
-
     with open(os.path.join(run_dir, "config.json")) as f:
         run = json.load(f)
     cfg = Config(**run["config"])
@@ -185,26 +204,19 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
     task = cfg.task_name
     progress(f"{task}: best policy {path} (training eval {policy.meta['eval_return']:.1f} at frame "
              f"{policy.meta['frames']:,}); measuring {episodes} episodes")
-    # in the physics it trained in; dm_control's own env measures it again below
-    returns = episode_returns(task, saved_policy(path, task), episodes, jax.random.key(12345), cfg.episode_steps,
-                              progress=progress, physics_impl=cfg.physics)
+    info = _our_return_info(policy, path, episodes, progress)
     out = out or str(shipped_policy_path(task))
     if os.path.exists(out) and not force:
         old = load_policy(out).meta.get("expert_return_mean", -np.inf)
-        if old > returns.mean():
-            raise FileExistsError(f"{out} holds a better expert ({old:.1f} > {returns.mean():.1f}); "
+        if old > info["expert_return_mean"]:
+            raise FileExistsError(f"{out} holds a better expert ({old:.1f} > {info['expert_return_mean']:.1f}); "
                                   "pass force=True (--force) to replace it anyway.")
-    from laifo_jax.provenance import device_description
-
-    info = {
-        "expert_return_mean": float(returns.mean()), "expert_return_std": float(returns.std()),
-        "expert_episodes": int(episodes), "train_frames": int(policy.meta["frames"]),
+    info.update({
+        "train_frames": int(policy.meta["frames"]),
         "train_seconds": _elapsed_at(run_dir, int(policy.meta["lane"]), int(policy.meta["frames"])),
         "train_device": run.get("device", "unknown"), "train_command": run.get("command", "unknown"),
-        "measured_on": device_description(), "shipped_date": datetime.date.today().isoformat(),
-    }
-    progress(f"{task}: expert return over {episodes} episodes {info['expert_return_mean']:.1f} +- "
-             f"{info['expert_return_std']:.1f} (paper {EXPERT_RETURNS.get(task, float('nan')):.0f})")
+        "shipped_date": datetime.date.today().isoformat(),
+    })
     info.update(_dm_control_info(policy, episodes, info, progress))
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     policy.save(out, **info)
@@ -245,7 +257,8 @@ def main(argv=None):
     s.add_argument("--episodes", type=int, default=100)
     s.add_argument("--out", default=None, help="default: laifo_jax/expert_policies/TASK.npz")
     s.add_argument("--force", action="store_true", help="replace a shipped expert even if it is better")
-    c = sub.add_parser("crosscheck", help="measure shipped experts in dm_control's own envs (into their metadata)")
+    c = sub.add_parser("measure", help="measure shipped experts again, in our envs and in dm_control's "
+                                       "(into their metadata)")
     c.add_argument("tasks", nargs="*", metavar="TASK", help="default: every shipped expert")
     c.add_argument("--episodes", type=int, default=100)
     t = sub.add_parser("table", help="write the shipped experts' table (results/experts.md)")
@@ -256,12 +269,12 @@ def main(argv=None):
             ship(args.run_dir, args.episodes, args.out, args.force)
         except (FileNotFoundError, FileExistsError, ValueError) as e:
             raise SystemExit(f"experts ship: {e}")
-    elif args.command == "crosscheck":
+    elif args.command == "measure":
         for task in args.tasks or shipped_tasks():
             if not shipped_policy_path(task).exists():
-                raise SystemExit(f"experts crosscheck: no shipped expert for {task!r}; shipped: "
+                raise SystemExit(f"experts measure: no shipped expert for {task!r}; shipped: "
                                  f"{', '.join(shipped_tasks())}.")
-            crosscheck(shipped_policy_path(task), args.episodes)
+            measure(shipped_policy_path(task), args.episodes)
     else:
         from laifo_jax.atomic import write_text_atomic
 

@@ -89,6 +89,23 @@ def test_ship_refuses_to_replace_a_better_expert_and_rejects_other_runs(expert_r
         experts.main(["ship", str(not_a_run)])
 
 
+def test_measure_rewrites_both_returns_and_keeps_the_weights_and_provenance(shipped):
+    path = shipped / f"{TASK}.npz"
+    before = load_policy(path)
+    label = experts._shipped_label(path)  # pylint: disable=protected-access
+    before.save(path, expert_return_mean=1e6, dm_control_return_mean=1e6)  # stale, as after an env fix
+    experts.main(["measure", TASK, "--episodes", "2"])
+    meta = load_policy(path).meta
+    assert meta["expert_episodes"] == meta["dm_control_episodes"] == 2
+    assert meta["expert_return_mean"] < 1e6 and meta["dm_control_return_mean"] < 1e6
+    assert np.isfinite(meta["expert_return_std"]) and np.isfinite(meta["dm_control_return_std"])
+    for key in ("train_frames", "train_seconds", "train_command", "shipped_date"):
+        assert meta[key] == before.meta[key]
+    assert experts._shipped_label(path) == label  # pylint: disable=protected-access
+    with pytest.raises(SystemExit, match="no shipped expert for 'walker_run'"):
+        experts.main(["measure", "walker_run"])
+
+
 def test_returns_without_rendering_equal_the_rendered_rollout(shipped, monkeypatch):
     policy = rollout.saved_policy(shipped / f"{TASK}.npz", TASK)
     key = jax.random.key(3)
@@ -126,7 +143,7 @@ def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, t
     assert not experts.ensure_expert_data(cfg, path, progress=lines.append)
     loop.load_expert_buffer(cfg, path, progress=lines.append)
     assert os.stat(path).st_mtime_ns == before and lines == []
-    # new metadata on the same weights (as `crosscheck` adds) is the same expert: no note
+    # new metadata on the same weights (as `measure` writes) is the same expert: no note
     policy = load_policy(shipped / f"{TASK}.npz")
     policy.save(shipped / f"{TASK}.npz", expert_return_mean=123.0)
     loop.load_expert_buffer(cfg, path, progress=lines.append)

@@ -88,8 +88,9 @@ def test_reward_and_observation_match_dm_control(task_and_physics):
     assert np.ptp(want_obs, axis=0).max() > 0
 
 
-def _assert_inside_dm_control_resets(task, ours):
-    """Episode-start qpos `ours` [N_STATES, nq] fall inside the range of dm_control's."""
+def _assert_resets_match_dm_control(task, ours):
+    """Episode-start qpos `ours` [N_STATES, nq] fall inside the range of dm_control's, and
+    spread over it: every coordinate dm_control randomises is randomised as widely."""
     theirs = ref.reset_states(task.suite, N_STATES)
     lo, hi = theirs.min(0), theirs.max(0)
     slack = 0.1 * (hi - lo) + 1e-3
@@ -97,15 +98,18 @@ def _assert_inside_dm_control_resets(task, ours):
     assert not outside.any(), (
         f"{task.name}: reset qpos outside dm_control's range at coordinates "
         f"{np.unique(np.argwhere(outside)[:, 1])}: ours [{ours.min(0)}, {ours.max(0)}] vs [{lo}, {hi}]")
+    # 100 draws span nearly all of a uniform range; half of dm_control's spread is a loose floor
+    narrow = np.ptp(ours, axis=0) < 0.5 * (hi - lo)
+    assert not narrow.any(), (
+        f"{task.name}: reset qpos spread narrower than dm_control's at coordinates {np.flatnonzero(narrow)}: "
+        f"ours {np.ptp(ours, axis=0)[narrow]} vs {(hi - lo)[narrow]}")
 
 
-def test_reset_states_inside_dm_control_ranges(task_and_physics):
+def test_reset_states_spread_as_dm_control_resets(task_and_physics):
     task, physics = task_and_physics
     keys = jax.random.split(jax.random.key(3), physics.num_worlds)  # one per world
     ours = np.asarray(jax.jit(task.initialize, static_argnums=0)(physics, keys).qpos)
-    _assert_inside_dm_control_resets(task, ours)
-    # randomised, as dm_control's resets are
-    assert np.ptp(ours, axis=0).max() > 1e-3
+    _assert_resets_match_dm_control(task, ours)
 
 
 # MJX's JAX implementation (Config.physics="jax", state-based training on a CPU), checked on
@@ -156,22 +160,26 @@ def test_dynamics_track_mujoco_c(task_name, impl):
 @pytest.mark.parametrize("task_name", JAX_PHYSICS_TASKS)
 def test_jax_physics_contacts_and_resets(task_name):
     """The JAX implementation finds contact where Warp does (rejection-sampled resets rely
-    on it), and its episode starts fall inside dm_control's range."""
+    on it), and its episode starts spread as dm_control's do."""
     task = envs.make_task(task_name)
     warp, jaxp = core.Physics(task, N_STATES, "warp"), core.Physics(task, N_STATES, "jax")
     states = ref.rollout_states(task.suite, N_STATES)
 
-    def contact(physics):
-        d = physics.set_state(jnp.asarray(states["qpos"]), jnp.asarray(states["qvel"]))
+    def contact(physics, qpos, qvel):
+        d = physics.set_state(jnp.asarray(qpos), jnp.asarray(qvel))
         return np.asarray(jax.jit(lambda d: physics.in_contact(physics.forward(d)))(d))
 
-    want = contact(warp)
+    want = contact(warp, states["qpos"], states["qvel"])
     assert 0 < want.sum() < N_STATES  # some states touch, some do not
-    np.testing.assert_array_equal(contact(jaxp), want)
+    np.testing.assert_array_equal(contact(jaxp, states["qpos"], states["qvel"]), want)
     keys = jax.random.split(jax.random.key(3), N_STATES)
     start = jax.jit(task.initialize, static_argnums=0)(jaxp, keys)
-    assert not np.asarray(jaxp.in_contact(start)).any()
-    _assert_inside_dm_control_resets(task, np.asarray(start.qpos))
+    # where dm_control's resets reject contact (finger's), ours never start touching;
+    # hopper's accept it, and start touching now and then
+    theirs = ref.reset_states(task.suite, N_STATES)
+    if not contact(warp, theirs, np.zeros((N_STATES, task.model.nv))).any():
+        assert not np.asarray(jaxp.in_contact(start)).any()
+    _assert_resets_match_dm_control(task, np.asarray(start.qpos))
 
 
 def test_rendering_needs_warp_physics():
