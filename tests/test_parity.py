@@ -88,10 +88,9 @@ def test_reward_and_observation_match_dm_control(task_and_physics):
     assert np.ptp(want_obs, axis=0).max() > 0
 
 
-def _assert_resets_match_dm_control(task, ours):
-    """Episode-start qpos `ours` [N_STATES, nq] fall inside the range of dm_control's, and
-    spread over it: every coordinate dm_control randomises is randomised as widely."""
-    theirs = ref.reset_states(task.suite, N_STATES)
+def _assert_resets_match_dm_control(task, ours, theirs):
+    """Episode-start qpos `ours` [N_STATES, nq] fall inside the range of dm_control's `theirs`,
+    and spread over it: every coordinate dm_control randomises is randomised as widely."""
     lo, hi = theirs.min(0), theirs.max(0)
     slack = 0.1 * (hi - lo) + 1e-3
     outside = (ours < lo - slack) | (ours > hi + slack)
@@ -109,7 +108,7 @@ def test_reset_states_spread_as_dm_control_resets(task_and_physics):
     task, physics = task_and_physics
     keys = jax.random.split(jax.random.key(3), physics.num_worlds)  # one per world
     ours = np.asarray(jax.jit(task.initialize, static_argnums=0)(physics, keys).qpos)
-    _assert_resets_match_dm_control(task, ours)
+    _assert_resets_match_dm_control(task, ours, ref.reset_states(task.suite, N_STATES))
 
 
 # MJX's JAX implementation (Config.physics="jax", state-based training on a CPU), checked on
@@ -179,7 +178,7 @@ def test_jax_physics_contacts_and_resets(task_name):
     theirs = ref.reset_states(task.suite, N_STATES)
     if not contact(warp, theirs, np.zeros((N_STATES, task.model.nv))).any():
         assert not np.asarray(jaxp.in_contact(start)).any()
-    _assert_resets_match_dm_control(task, np.asarray(start.qpos))
+    _assert_resets_match_dm_control(task, np.asarray(start.qpos), theirs)
 
 
 def test_rendering_needs_warp_physics():
