@@ -27,7 +27,7 @@ from typing import Optional
 
 import numpy as np
 
-from laifo_jax.config import run_algo_name
+from laifo_jax.config import Config, run_algo_name
 from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF
 
 _THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's return
@@ -35,6 +35,9 @@ _THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's 
 # says how far each row got) and how it is evaluated. Lanes that differ only in these are seeds
 # of one setting; a difference in any other field makes rows of their own.
 _NOT_SETTINGS = frozenset({"seed", "num_train_frames", "bc_steps", "eval_every_frames", "num_eval_episodes"})
+# A field an older run's config lacks was added since, with the behaviour before it as its default
+# (physics "warp", conv_dtype "float32"): such a run is read as having the default.
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config) if f.default is not dataclasses.MISSING}
 
 
 @dataclasses.dataclass
@@ -84,7 +87,8 @@ def read_run(run_dir: str) -> list[Lane]:
         lanes.append(Lane(run=run_dir, task=config["task_name"], algo=algo_name(config, info), frames=frames,
                           elapsed_s=elapsed, returns=returns, target_frames=int(config[budget]),
                           device=run.get("device", "unknown"), started=run.get("started", "")[:10],
-                          hparams={k: v for k, v in {**config, **info}.items() if k not in _NOT_SETTINGS}))
+                          hparams={k: v for k, v in {**_DEFAULTS, **config, **info}.items()
+                                   if k not in _NOT_SETTINGS}))
     return lanes
 
 
@@ -133,8 +137,7 @@ def _value(v) -> str:
 def grouped(lanes: list[Lane], key) -> dict[tuple, list[Lane]]:
     """Lanes pooled as seeds: {(*key(lane), setting): lanes}. Within one key, the hyperparameters
     whose values differ between its lanes split it further, and `setting` names a row's values of
-    them ("lr=0.0003"; "" where nothing differs). Fields some lanes' configs lack (older runs)
-    do not split."""
+    them ("lr=0.0003"; "" where nothing differs). Fields only some lanes have do not split."""
     by_key = collections.defaultdict(list)
     for lane in lanes:
         by_key[key(lane)].append(lane)

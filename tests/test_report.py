@@ -102,6 +102,23 @@ def test_report_keeps_lanes_of_different_hyperparameters_apart(tmp_path):
     assert row.startswith("| hopper_stand | expert | - | 2 |")
 
 
+def test_report_reads_a_field_an_older_config_lacks_as_its_default(tmp_path):
+    # an old run written before configs recorded `physics` (it ran MJX-Warp, the default), a new one
+    # with it spelled out, and one with jax physics: two settings, not one pooled row
+    states = dict(observation="states", augment=False, frame_stack=1)
+    fake_run(tmp_path, "old", "hopper_stand", "rl", [[0, 100]], **states)
+    path = tmp_path / "old" / "config.json"
+    run = json.loads(path.read_text())
+    del run["config"]["physics"]
+    path.write_text(json.dumps(run))
+    fake_run(tmp_path, "warp", "hopper_stand", "rl", [[0, 300]], lane_info=[{"seed": 1}], physics="warp", **states)
+    fake_run(tmp_path, "jax", "hopper_stand", "rl", [[0, 900]], physics="jax", **states)
+    rows = {line.split("|")[3].strip(): line for line in report.build(str(tmp_path)).splitlines()
+            if line.startswith("| hopper_stand | expert |")}
+    assert sorted(rows) == ["physics=jax", "physics=warp"]
+    assert "| 2 | 500 of 1,000 (cut short) | 200 +- 100 |" in rows["physics=warp"]
+
+
 def test_report_counts_bc_in_gradient_steps(tmp_path):
     fake_run(tmp_path, "bc", "cup_catch", "bc", [[0, 500, 900]], bc_steps=1000)  # evaluated at steps 0, 500, 1000
     row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | bc |"))
