@@ -20,7 +20,7 @@ _DEFAULT_TIME_LIMIT = 20  # seconds; dm_control sizes the floor from it
 _RUN_SPEED = 5
 _WALK_SPEED = 0.5
 _WALLS = ("wall_px", "wall_py", "wall_nx", "wall_ny")
-_HEIGHT_STEP = 0.01  # dm_control raises the body in 1 cm steps until it touches nothing
+HEIGHT_STEP = 0.01  # dm_control raises the body in 1 cm steps until it touches nothing
 
 
 def make_model(floor_size: float | None = None) -> mujoco.MjModel:
@@ -152,7 +152,7 @@ def find_non_contacting_height(physics: core.Physics, quat: jax.Array, root_qpos
     qpos0 = qpos0.at[:, root_qpos + 3:root_qpos + 7].set(quat)
 
     def at(k):
-        qpos = qpos0.at[:, root_qpos + 2].set(k.astype(jnp.float32) * _HEIGHT_STEP)
+        qpos = qpos0.at[:, root_qpos + 2].set(k.astype(jnp.float32) * HEIGHT_STEP)
         return physics.forward(physics.set_state(qpos=qpos))
 
     def search(k, stride):

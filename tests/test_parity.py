@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs import core
+from envs import core, quadruped
 from tests import dmc_reference as ref
 
 ALL_TASKS = sorted(envs.TASKS)
@@ -31,7 +31,9 @@ DYNAMICS_QPOS_TOL = {
     "pendulum": 1e-5,  # measured 4.8e-7 (4 worlds), 1.2e-6 (16 worlds)
     "ball_in_cup": 1e-5,  # measured 1.0e-7 (4 worlds), 2.4e-7 (16), 1.3e-6 (100)
     "finger": 1e-4,  # measured 2.6e-7 (4 worlds), 5.1e-6 (16), 2.8e-5 (100, with contacts)
-    "quadruped": 1e-4,  # measured 2.5e-6 (4 worlds), 3.2e-6 (32); a grazing toe contact can reach 4e-2 (1 in 12 other sets)
+    # measured 2.5e-6 (4 worlds), 3.2e-6 (32); JAX physics 1.9e-5 (4 and 32); a grazing toe
+    # contact can reach 4e-2 (1 in 12 other sets)
+    "quadruped": 1e-4,
 }
 
 
@@ -112,8 +114,9 @@ def test_reset_states_spread_as_dm_control_resets(task_and_physics):
 
 
 # MJX's JAX implementation (Config.physics="jax", state-based training on a CPU), checked on
-# domains with contacts: hopper's floor, finger's spinner and its contact-free resets.
-JAX_PHYSICS_TASKS = ["hopper_stand", "finger_spin"]
+# domains with contacts: hopper's floor, finger's spinner and its contact-free resets,
+# quadruped's four feet (its resets: the quadruped tests below).
+JAX_PHYSICS_TASKS = ["hopper_stand", "finger_spin", "quadruped_walk"]
 
 
 @pytest.mark.parametrize("task_name,impl", [(t, "warp") for t in ALL_TASKS] + [(t, "jax") for t in JAX_PHYSICS_TASKS])
@@ -156,7 +159,7 @@ def test_dynamics_track_mujoco_c(task_name, impl):
     assert err <= tol, f"{task_name} ({impl}): max |qpos - mj_step qpos| = {err:.2e} > {tol:.0e} after {n_steps} steps"
 
 
-@pytest.mark.parametrize("task_name", JAX_PHYSICS_TASKS)
+@pytest.mark.parametrize("task_name", ["hopper_stand", "finger_spin"])
 def test_jax_physics_contacts_and_resets(task_name):
     """The JAX implementation finds contact where Warp does (rejection-sampled resets rely
     on it), and its episode starts spread as dm_control's do."""
@@ -179,6 +182,31 @@ def test_jax_physics_contacts_and_resets(task_name):
     if not contact(warp, theirs, np.zeros((N_STATES, task.model.nv))).any():
         assert not np.asarray(jaxp.in_contact(start)).any()
     _assert_resets_match_dm_control(task, np.asarray(start.qpos), theirs)
+
+
+@pytest.mark.parametrize("impl", ["warp", "jax"])
+def test_quadruped_contact_flips_at_dm_control_reset_heights(impl):
+    """dm_control raises the body in 1 cm steps until it touches nothing, so at its reset
+    heights the contact test the search relies on finds no contact, and 1 cm lower it does."""
+    task = envs.make_task("quadruped_walk")
+    theirs = ref.reset_states(task.suite, 8)
+    assert np.ptp(theirs[:, 2]) > 0.1  # orientations that need different heights
+    physics = core.Physics(task, len(theirs), impl)
+    touching = jax.jit(lambda q: physics.in_contact(physics.forward(physics.set_state(qpos=q))))
+    lowered = theirs.copy()
+    lowered[:, 2] -= quadruped.HEIGHT_STEP
+    assert not np.asarray(touching(jnp.asarray(theirs, jnp.float32))).any()
+    assert np.asarray(touching(jnp.asarray(lowered, jnp.float32))).all()
+
+
+def test_quadruped_height_search_matches_dm_control():
+    """Given dm_control's random orientations, the reset search lands on its heights."""
+    task = envs.make_task("quadruped_walk")
+    theirs = ref.reset_states(task.suite, 8)
+    physics = core.Physics(task, len(theirs))  # Warp: the JAX search finds the same (contact test above)
+    quat = jnp.asarray(theirs[:, 3:7], jnp.float32)
+    ours = jax.jit(lambda q: quadruped.find_non_contacting_height(physics, q, task._root_qpos))(quat)
+    np.testing.assert_allclose(np.asarray(ours.qpos[:, 2]), theirs[:, 2], atol=1e-5)
 
 
 def test_rendering_needs_warp_physics():
