@@ -7,7 +7,8 @@ writes them) is a run. Lanes are grouped by task and algorithm (the `train.py --
 name, with "_no_gp" for a zero gradient penalty and "+reward" for the RL+V-IfO
 objective), card and setting, over every run of that task and algorithm, so seeds may come
 from several runs; lanes that differ in a hyperparameter (a sweep's values, two runs'
-learning rates) are rows of their own, the setting column naming the values. Writes
+learning rates) are rows of their own, the setting column naming the values that differ
+among that task and algorithm's runs on any card. Writes
 `results/README.md` (final return mean +- std over lanes next to the paper's value,
 return normalised by the expert, frames and wall-clock to 75% of the expert return, card
 and date; each run's exact commands below the table) and `results/plots/TASK.png` (return
@@ -134,10 +135,11 @@ def _value(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def grouped(lanes: list[Lane], key) -> dict[tuple, list[Lane]]:
-    """Lanes pooled as seeds: {(*key(lane), setting): lanes}. Within one key, the hyperparameters
-    whose values differ between its lanes split it further, and `setting` names a row's values of
-    them ("lr=0.0003"; "" where nothing differs). Fields only some lanes have do not split."""
+def grouped(lanes: list[Lane], key, split=lambda lane: ()) -> dict[tuple, list[Lane]]:
+    """Lanes pooled as seeds: {(*key(lane), *split(lane), setting): lanes}. Within one key, the
+    hyperparameters whose values differ between its lanes split it further, and `setting` names a
+    row's values of them ("lr=0.0003"; "" where nothing differs); `split` (the card) makes rows of
+    their own without narrowing what counts as differing. Fields only some lanes have do not split."""
     by_key = collections.defaultdict(list)
     for lane in lanes:
         by_key[key(lane)].append(lane)
@@ -146,7 +148,7 @@ def grouped(lanes: list[Lane], key) -> dict[tuple, list[Lane]]:
         shared = set.intersection(*(set(lane.hparams) for lane in group))
         varied = sorted(f for f in shared if len({json.dumps(lane.hparams[f]) for lane in group}) > 1)
         for lane in group:
-            out[(*k, ", ".join(f"{f}={_value(lane.hparams[f])}" for f in varied))].append(lane)
+            out[(*k, *split(lane), ", ".join(f"{f}={_value(lane.hparams[f])}" for f in varied))].append(lane)
     return dict(out)
 
 
@@ -156,7 +158,7 @@ def _fmt(x: float) -> str:
 
 def table(lanes: list[Lane]) -> str:
     # lanes of different cards are rows of their own: their wall-clocks differ
-    groups = grouped(lanes, lambda lane: (lane.task, lane.algo, lane.device))
+    groups = grouped(lanes, lambda lane: (lane.task, lane.algo), lambda lane: (lane.device,))
     order = {t: i for i, t in enumerate(EXPERT_RETURNS)}
     lines = ["| task | algo | setting | lanes | frames | final return | paper | paper table | vs paper (paper stds) | "
              "normalised | to 75% of expert: frames | wall-clock (min) | card | date |",
@@ -211,7 +213,7 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         by_task[lane.task].append(lane)
     for task, task_lanes in sorted(by_task.items()):
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for (algo, device, setting), group in sorted(grouped(task_lanes, lambda lane: (lane.algo, lane.device)).items()):
+        for (algo, device, setting), group in sorted(grouped(task_lanes, lambda lane: (lane.algo,), lambda lane: (lane.device,)).items()):
             label = (f"{algo}{f' {setting}' if setting else ''}, {device.split(',')[0]} "
                      f"({len(group)} lane{'s' if len(group) > 1 else ''})")
             xs, mean, lo, hi = _curve(group, "elapsed_s")

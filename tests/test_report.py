@@ -102,6 +102,19 @@ def test_report_keeps_lanes_of_different_hyperparameters_apart(tmp_path):
     assert row.startswith("| hopper_stand | expert | - | 2 |")
 
 
+def test_report_names_the_setting_of_a_run_alone_on_its_card(tmp_path):
+    # one run per card, at different learning rates: rows apart by card, and each names its lr
+    states = dict(observation="states", augment=False, frame_stack=1)
+    fake_run(tmp_path, "cpu", "hopper_stand", "rl", [[0, 100]], lr=1e-4, **states)
+    fake_run(tmp_path, "gpu", "hopper_stand", "rl", [[0, 900]], lr=3e-4, **states)
+    path = tmp_path / "gpu" / "config.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "device": "GPU: NVIDIA H200"}))
+    rows = {line.split("|")[3].strip(): line for line in report.build(str(tmp_path)).splitlines()
+            if line.startswith("| hopper_stand | expert |")}
+    assert sorted(rows) == ["lr=0.0001", "lr=0.0003"]
+    assert "GPU: NVIDIA H200" in rows["lr=0.0003"] and "GPU" not in rows["lr=0.0001"]
+
+
 def test_report_reads_a_field_an_older_config_lacks_as_its_default(tmp_path):
     # an old run written before configs recorded `physics` (it ran MJX-Warp, the default), a new one
     # with it spelled out, and one with jax physics: two settings, not one pooled row
