@@ -28,6 +28,13 @@ FRAME_SIZE = 84
 FRAME_STACK = 3
 EPISODE_STEPS = 1000
 PHYSICS_IMPLS = ("warp", "jax")
+# jaxlib's CPU LAPACK kernels split a batch of matrices over the intra-op thread pool once the
+# batch's work passes ~2e5 flops (`ParallelBatchMap`), then block a pool thread until the chunks
+# are done; two such kernels at once can leave no thread free to run them. MJX's JAX solver
+# factors a [worlds, nv, nv] batch every step: on 2 cores, 100 quadruped worlds (nv 22) hung for
+# good in two `lapack_spotrf` waits, 32 did not. So on a CPU the JAX implementation steps its
+# worlds in groups below that size.
+LAPACK_PARALLEL_FLOPS = 200_000
 
 
 class Task(abc.ABC):
@@ -137,6 +144,9 @@ class Physics:
         self.naconmax = num_worlds * task.contacts_per_world
         self.njmax = task.constraints_per_world
         self.mx = mjx.put_model(self.model, impl=impl)
+        self.world_group = num_worlds  # worlds one vmapped call of the physics steps at once
+        if impl == "jax" and jax.default_backend() == "cpu":
+            self.world_group = max(1, min(num_worlds, LAPACK_PARALLEL_FLOPS // self.model.nv ** 3))
 
     def blank(self) -> mjx.Data:
         """Fresh batched data at the model's default state (not forwarded)."""
@@ -158,11 +168,29 @@ class Physics:
         qpos = jax.vmap(lambda k: randomize_limited_and_rotational_joints(self.model, k))(keys)
         return self.set_state(qpos=qpos)
 
+    def per_world(self, f: Callable[[mjx.Data], mjx.Data], d: mjx.Data) -> mjx.Data:
+        """`f` of one world's data, vmapped over the worlds in `world_group`-sized groups that
+        run one after another (a single group unless the JAX implementation runs on a CPU)."""
+        vf = jax.vmap(f)
+        n = self.num_worlds
+        if self.world_group >= n:
+            return vf(d)
+        groups = -(-n // self.world_group)
+        size = -(-n // groups)  # equal groups, one compiled body
+        pad = groups * size - n  # copies of the first worlds fill the last group, dropped after
+
+        def split(a):
+            a = jnp.concatenate([a, a[:pad]]) if pad else a
+            return a.reshape((groups, size) + a.shape[1:])  # explicit sizes: some fields are empty
+
+        out = jax.lax.map(vf, jax.tree.map(split, d))
+        return jax.tree.map(lambda a: a.reshape((groups * size,) + a.shape[2:])[:n], out)
+
     def forward(self, d: mjx.Data) -> mjx.Data:
-        return jax.vmap(mjx.forward, in_axes=(None, 0))(self.mx, d)
+        return self.per_world(lambda x: mjx.forward(self.mx, x), d)
 
     def step(self, d: mjx.Data, n: int = 1) -> mjx.Data:
-        one = lambda _, x: jax.vmap(mjx.step, in_axes=(None, 0))(self.mx, x)
+        one = lambda _, x: self.per_world(lambda w: mjx.step(self.mx, w), x)
         return jax.lax.fori_loop(0, n, one, d) if n > 1 else one(0, d)
 
     def in_contact(self, d: mjx.Data) -> jax.Array:

@@ -86,40 +86,14 @@ def rollout(task: str, policy: Policy, num_episodes: int, key: jax.Array, episod
                       states=states, policy=policy_name, code_version=code_version())
 
 
-# jaxlib's CPU LAPACK kernels split a batch of matrices over the intra-op thread pool once the
-# batch's work passes ~2e5 flops (`ParallelBatchMap`), then wait on a pool thread for the chunks;
-# two such kernels at once can leave no thread free to run them. On 2 cores, 100 quadruped
-# episodes on JAX physics (whose solver factors a [worlds, nv, nv] batch) hung for good, idle in
-# two `lapack_spotrf` waits; 32 did not. So those episodes run in groups below that size.
-_LAPACK_PARALLEL_FLOPS = 200_000
-
-
-def worlds_per_call(task: str, num_episodes: int, physics_impl: str) -> int:
-    """How many episodes `episode_returns` runs at once: all of them, except on JAX physics on a
-    CPU, where a group's [worlds, nv, nv] factorisations stay below `_LAPACK_PARALLEL_FLOPS`."""
-    if physics_impl != "jax" or jax.default_backend() != "cpu":
-        return num_episodes
-    nv = envs.make_task(task).model.nv
-    return max(1, min(num_episodes, _LAPACK_PARALLEL_FLOPS // nv ** 3))
-
-
 def episode_returns(task: str, policy: Policy, num_episodes: int, key: jax.Array,
                     episode_steps: int = 1000, progress: Optional[Progress] = None,
                     physics_impl: str = "warp") -> np.ndarray:
     """[num_episodes] returns of a state-based `policy`, without rendering (with Warp physics,
-    the same episodes as `rollout` with the same key: rendering does not touch the physics).
-    Groups of `worlds_per_call` episodes each draw from their own key."""
-    group = worlds_per_call(task, num_episodes, physics_impl)
-    groups = -(-num_episodes // group)
-    group = -(-num_episodes // groups)  # equal groups, one compile; the last one's extra episodes dropped
-    env = envs.make(task, group, render=False, episode_steps=episode_steps, physics_impl=physics_impl)
-    keys = [key] if groups == 1 else jax.random.split(key, groups)
-    returns = []
-    for i, k in enumerate(keys):
-        label = f"episodes {task}" + (f" (group {i + 1}/{groups})" if groups > 1 else "")
-        _, rewards = _run(env, policy, k, episode_steps, lambda s, action: s.reward, progress, label)
-        returns.append(rewards.sum(axis=0))
-    return np.concatenate(returns)[:num_episodes]
+    the same episodes as `rollout` with the same key: rendering does not touch the physics)."""
+    env = envs.make(task, num_episodes, render=False, episode_steps=episode_steps, physics_impl=physics_impl)
+    _, rewards = _run(env, policy, key, episode_steps, lambda s, action: s.reward, progress, f"episodes {task}")
+    return rewards.sum(axis=0)
 
 
 def main(argv=None):

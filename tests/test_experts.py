@@ -118,22 +118,6 @@ def test_returns_without_rendering_equal_the_rendered_rollout(shipped, monkeypat
     assert all("frames/s, ETA" in line for line in lines)
 
 
-def test_returns_on_jax_physics_on_a_cpu_run_in_groups_below_lapack_splitting(monkeypatch):
-    assert rollout.worlds_per_call("quadruped_walk", 100, "warp") == 100
-    assert rollout.worlds_per_call("quadruped_walk", 100, "jax") == 18  # nv 22; 100 at once hung
-    assert rollout.worlds_per_call("hopper_stand", 100, "jax") == 100  # nv 7
-    policy = rollout.random_policy(envs.make_task(TASK).model.nu)
-    key = jax.random.key(4)
-    alone = rollout.episode_returns(TASK, policy, 2, jax.random.split(key, 3)[2], episode_steps=30, physics_impl="jax")
-    monkeypatch.setattr(rollout, "_LAPACK_PARALLEL_FLOPS", 2 * envs.make_task(TASK).model.nv ** 3)
-    lines = []
-    returns = rollout.episode_returns(TASK, policy, 5, key, episode_steps=30, progress=lines.append,
-                                      physics_impl="jax")
-    assert returns.shape == (5,) and np.isfinite(returns).all()
-    assert [line.split(":")[0] for line in lines] == [f"episodes {TASK} (group {i}/3)" for i in (1, 2, 3)]
-    np.testing.assert_allclose(returns[4], alone[0], rtol=1e-5)  # the last group: its own key's episodes
-
-
 def test_table_has_every_paper_task_and_marks_what_is_shipped(shipped):
     text = experts.table(shipped)
     rows = {line.split(" | ")[0].lstrip("| "): line for line in text.splitlines()[2:]}

@@ -184,6 +184,31 @@ def test_jax_physics_contacts_and_resets(task_name):
     _assert_resets_match_dm_control(task, np.asarray(start.qpos), theirs)
 
 
+def test_jax_physics_on_a_cpu_steps_worlds_in_groups_below_lapack_splitting(monkeypatch):
+    """Batches whose [worlds, nv, nv] factorisations would make jaxlib split them over the
+    thread pool (and hang, see core.LAPACK_PARALLEL_FLOPS) run in equal groups, the last one
+    padded, with the same episodes as all worlds vmapped at once."""
+    assert core.Physics(envs.make_task("quadruped_walk"), 100, "jax").world_group == 18  # nv 22: 100 hung
+    assert core.Physics(envs.make_task("quadruped_walk"), 100, "warp").world_group == 100
+    assert core.Physics(envs.make_task("hopper_stand"), 100, "jax").world_group == 100  # nv 7
+
+    def episodes(env):
+        actions = jax.random.uniform(jax.random.key(1), (30, env.num_worlds, env.action_size), minval=-1, maxval=1)
+        s = env.reset(jax.random.key(0))
+        rewards = []
+        for a in actions:
+            s = env.step(s, a)
+            rewards.append(s.reward)
+        return np.asarray(s.obs), np.asarray(rewards)
+
+    whole = envs.make("hopper_stand", 5, render=False, episode_steps=20, physics_impl="jax")
+    monkeypatch.setattr(core, "LAPACK_PARALLEL_FLOPS", 2 * whole.task.model.nv ** 3)
+    grouped = envs.make("hopper_stand", 5, render=False, episode_steps=20, physics_impl="jax")
+    assert (whole.physics.world_group, grouped.physics.world_group) == (5, 2)
+    for got, want in zip(episodes(grouped), episodes(whole)):  # 30 steps: a reset on the way
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
 @pytest.mark.parametrize("impl", ["warp", "jax"])
 def test_quadruped_contact_flips_at_dm_control_reset_heights(impl):
     """dm_control raises the body in 1 cm steps until it touches nothing, so at its reset
