@@ -150,16 +150,16 @@ def act(state: AgentState, obs: jax.Array, key: jax.Array, step, eval_mode=False
     """Actions for uint8 obs [B, H, W, 3S] (or one [H, W, 3S]) at env step `step`.
 
     eval_mode: the tanh mean. Otherwise, as the reference `act`: uniform in [-1, 1] while
-    step < num_expl_steps, else mean + N(0, std(step)^2) clamped to (-1, 1) (no clip).
-    `eval_mode` and `step` may be traced.
+    step < num_expl_steps, else mean + N(0, std(step)^2) clamped to (-1, 1) (no clip), or
+    the mean itself where `config.explore_noise` is False. `eval_mode` and `step` may be traced.
     """
     cfg, nets = state.config, state.networks
     single = obs.ndim == 3
     obs = obs[None] if single else obs
     mu = nets.actor.apply(state.actor, nets.encoder.apply(state.encoder, obs))
     k_noise, k_uniform = jax.random.split(key)
-    noisy = truncated_normal_sample(k_noise, mu, stddev(cfg, step), clip=None)
-    explore = jnp.where(jnp.asarray(step) < cfg.num_expl_steps, random_action(k_uniform, mu.shape), noisy)
+    policy = truncated_normal_sample(k_noise, mu, stddev(cfg, step), clip=None) if cfg.explore_noise else mu
+    explore = jnp.where(jnp.asarray(step) < cfg.num_expl_steps, random_action(k_uniform, mu.shape), policy)
     action = jnp.where(jnp.asarray(eval_mode), mu, explore)
     return action[0] if single else action
 

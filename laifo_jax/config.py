@@ -114,6 +114,10 @@ class Config:
     stddev_final: float = 0.1
     stddev_duration: int = 100_000
     stddev_clip: float = 0.3  # target-policy / actor-update noise clip c
+    # False: after the uniform steps, collect with the actor's mean (the std then only perturbs
+    # the critic's target and the actor's update), as the reference's expert trainer does
+    # (train_expert.py acts with eval_mode=True)
+    explore_noise: bool = True
 
     # loop schedule
     update_every: int = 2
@@ -158,7 +162,7 @@ class Config:
                  "pass physics='warp', or physics='jax' only for state-based algos (expert, dac, dacfo)")
         if not isinstance(self.task_name, str) or not self.task_name:
             fail("task_name", "a non-empty str like 'walker_walk'", "pass task_name=...")
-        for name in ("task_reward", "augment"):
+        for name in ("task_reward", "augment", "explore_noise"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "a bool", f"pass {name}=True or {name}=False")
         positive_ints = {

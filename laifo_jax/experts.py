@@ -282,7 +282,11 @@ def main(argv=None):
                 "`laifo_jax/expert_policies/*.npz`. Each expert is DDPG on states (`train.py --algo expert`); "
                 "its return is measured over 100 episodes of 1000 steps with the mean action, in our envs and "
                 "in dm_control's own (MuJoCo C, float64, dm_control's initial states). \"done\" means "
-                f"at least {_TARGET:.0%} of the paper's expert return.\n\n" + table())
+                f"at least {_TARGET:.0%} of the paper's expert return. For scale: the reference repository "
+                "trains its experts (`train_expert.py`: DDPG with two hidden layers of 1024, batch 1024, one "
+                "update per step) for 1.1M steps on the 1M-frame tasks and 3.1M on the 3M-frame ones (walker_run, "
+                "hopper_hop, cheetah_run, quadruped_walk, quadruped_run); the training frames column says how "
+                "far ours went.\n\n" + table())
         os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
         write_text_atomic(args.out, body)
         print(body)

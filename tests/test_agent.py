@@ -3,6 +3,8 @@
 hidden_dim is shrunk to 32 to keep compile times low; shapes elsewhere are the real ones.
 """
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -206,6 +208,16 @@ def test_act(state, batches):
     assert not np.allclose(np.asarray(early), np.asarray(late))
     assert float(jnp.max(jnp.abs(late - mean))) < 1.0
     assert lj.act(state, obs[0], key, 10**6, True).shape == (A,)
+
+
+def test_act_without_explore_noise_collects_with_the_mean_after_the_uniform_steps(state, batches):
+    obs, key = batches[0].obs, jax.random.key(9)
+    quiet = state.replace(config=dataclasses.replace(CFG, explore_noise=False))
+    mean = lj.act(state, obs, key, 10**6, True)
+    np.testing.assert_array_equal(np.asarray(lj.act(quiet, obs, key, 10**6, False)), np.asarray(mean))
+    early = lj.act(quiet, obs, key, 0, False)
+    np.testing.assert_array_equal(np.asarray(early), np.asarray(lj.act(state, obs, key, 0, False)))
+    assert not np.allclose(np.asarray(early), np.asarray(mean))
 
 
 # ---------------------------------------------------------------------------------------
