@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from laifo_jax.config import EXPERT_RETURNS, Config
+from laifo_jax.config import EXPERT_RETURNS, Config, task_settings
 from laifo_jax.expert_data import ExpertDataNotFound, save_expert_data
 from laifo_jax.policy import load_policy
 
@@ -284,9 +284,9 @@ def main(argv=None):
                 "in dm_control's own (MuJoCo C, float64, dm_control's initial states). \"done\" means "
                 f"at least {_TARGET:.0%} of the paper's expert return. For scale: the reference repository "
                 "trains its experts (`train_expert.py`: DDPG with two hidden layers of 1024, batch 1024, one "
-                "update per step) for 1.1M steps on the 1M-frame tasks and 3.1M on the 3M-frame ones (walker_run, "
-                "hopper_hop, cheetah_run, quadruped_walk, quadruped_run); the training frames column says how "
-                "far ours went.\n\n" + table())
+                "update per step) for 1.1M steps on the 1M-frame tasks and 3.1M on the 3M-frame ones ("
+                + ", ".join(t for t in EXPERT_RETURNS if task_settings(t)["num_train_frames"] == 3_000_000)
+                + "); the training frames column says how far ours went.\n\n" + table())
         os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
         write_text_atomic(args.out, body)
         print(body)
