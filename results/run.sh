@@ -1,7 +1,7 @@
 #!/bin/bash
 # The paper's protocol for one task, detached, for machines that are lent by the hour:
 #   bash results/run.sh start TASK [SEEDS] [REPLAY_SLOTS]   # LAIfO, then LAIL and BC once the expert videos exist
-#   bash results/run.sh experts TASK [TASK ...]           # state-based experts beside them, detached
+#   bash results/run.sh experts TASK [TASK ...] [-- OPTIONS] # state-based experts beside them, detached
 #   bash results/run.sh bc TASK [TASK ...]                # BC alone (1e4 steps, 3 seeds), detached
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
@@ -54,9 +54,10 @@ pipeline)
   wait ;;
 one)  # internal: detach_each's runs
   shift; one "$@" ;;
-experts)
+experts)  # TASK ... [-- more train.py options, for every task]
+  shift; tasks=(); while [ $# -gt 0 ] && [ "$1" != "--" ]; do tasks+=("$1"); shift; done; shift $(( $# > 0 ))
   detach_each expert 0.05 "--hidden-dim 256 --batch-size 1024 --num-worlds 16 --sweep lr=1e-4,3e-4 --frames 1000000
-    --eval-every-frames 20000 --num-eval-episodes 20" "${@:2}" ;;
+    --eval-every-frames 20000 --num-eval-episodes 20 $*" "${tasks[@]}" ;;
 bc)  # each renders its task's expert videos first where they are missing
   detach_each bc 0.15 "--num-seeds 3" "${@:2}" ;;
 collect)
