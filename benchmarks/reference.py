@@ -314,7 +314,7 @@ def main(argv=None):
             f" The reference's env could not render here ({theirs['env_error']}), so its frame is timed "
             "without the render: its per-frame cost is a lower bound, and so is the ratio."
             if "env_error" in theirs else "") + (
-            " The host has no GPU GL library (no EGL or GL of NVIDIA's), so the reference renders with "
+            " No EGL context could be made on the host's GPU, so the reference renders with "
             "OSMesa, Mesa's software GL on the host CPU (MUJOCO_GL=osmesa), slower than its EGL on a GPU: its "
             "measured frames/s is a lower bound, and the row without the render an upper bound."
             if software_gl else "") + (
