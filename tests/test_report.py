@@ -67,6 +67,15 @@ def test_report_normalises_by_the_shipped_experts_measured_return(tmp_path):
     assert "| 0.50 |" in rows["expert"]  # an expert against the paper's 881, not against the shipped one
 
 
+def test_report_shows_the_range_of_frames_where_runs_stopped_apart(tmp_path):
+    fake_run(tmp_path, "a", "cup_catch", "lail", [[0, 300, 900, 950]], frames=4000, observation="states",
+             augment=False, frame_stack=1)
+    fake_run(tmp_path, "b", "cup_catch", "lail", [[0, 500]], lane_info=[{"seed": 1}], frames=4000,
+             observation="states", augment=False, frame_stack=1)
+    row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | dac |"))
+    assert "| 2 | 500-1,500 of 4,000 (cut short) | 725 +- 225 |" in row  # each lane at its own last evaluation
+
+
 def test_report_keeps_lanes_of_different_cards_apart(tmp_path):
     fake_run(tmp_path, "cpu", "cartpole_swingup", "lail", [[0, 300]], observation="states", augment=False, frame_stack=1)
     fake_run(tmp_path, "gpu", "cartpole_swingup", "lail", [[0, 700], [0, 800]], observation="states", augment=False,
