@@ -271,7 +271,8 @@ def main(argv=None):
         return
     sides = {}
     for side in ("reference", "ours"):
-        sides[side] = _side(args, side)
+        # PyTorch's side must not lose the card to an XLA backend that something there starts.
+        sides[side] = _side(args, side, **({} if side == "ours" else {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}))
         print(side, sides[side], flush=True)
     theirs, ours = sides["reference"], sides["ours"]
     parts = [("update, batch 256 (ms)", "update_ms"), ("act, one stack (ms)", "act_ms")]

@@ -23,10 +23,14 @@ of torch's (C, H, W); it only matters when porting weights.
 
 from __future__ import annotations
 
+import math
+
 import flax.linen as nn
 import jax.numpy as jnp
 
-conv_init = nn.initializers.orthogonal(scale=jnp.sqrt(2.0))
+# A Python float, not jnp.sqrt: an array at import would start JAX's backend, which on a GPU takes
+# its memory before the caller can choose where (or whether) to run.
+conv_init = nn.initializers.orthogonal(scale=math.sqrt(2.0))
 dense_init = nn.initializers.orthogonal(scale=1.0)
 zeros = nn.initializers.zeros_init()
 

@@ -202,6 +202,12 @@ def _curve(lanes: list[Lane], x: str):
     return xs, ys.mean(0), ys.min(0), ys.max(0)
 
 
+def _tails(lanes: list[Lane], x: str):
+    """Each lane's curve past the common grid: runs cut short at different frames still show all they reached."""
+    n = min(len(lane.returns) for lane in lanes)
+    return [(getattr(lane, x)[n - 1:], lane.returns[n - 1:]) for lane in lanes if len(lane.returns) > n]
+
+
 def plot(lanes: list[Lane], out_dir: str) -> list[str]:
     import matplotlib
 
@@ -221,6 +227,8 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
             xs, mean, lo, hi = _curve(group, "elapsed_s")
             line, = axes[1].plot(xs / 60.0, mean, label=label)
             axes[1].fill_between(xs / 60.0, lo, hi, color=line.get_color(), alpha=0.2)
+            for tail_x, tail_y in _tails(group, "elapsed_s"):
+                axes[1].plot(tail_x / 60.0, tail_y, color=line.get_color(), lw=0.8, alpha=0.6)
             if algo == "bc":  # offline: its x is gradient steps, not frames, so only its last return shows
                 axes[0].axhline(mean[-1], color=line.get_color(), ls="-.", lw=1.5,
                                 label=f"{label}: last eval, offline (no env frames)")
@@ -228,13 +236,15 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
             xs, mean, lo, hi = _curve(group, "frames")
             axes[0].plot(xs, mean, color=line.get_color(), label=label)
             axes[0].fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
+            for tail_x, tail_y in _tails(group, "frames"):
+                axes[0].plot(tail_x, tail_y, color=line.get_color(), lw=0.8, alpha=0.6)
         expert = expert_return(task)
         for ax, xlabel in zip(axes, ("frames", "wall-clock (min)")):
             if expert:
                 ax.axhline(expert, color="k", ls="--", lw=1, label="expert")
                 ax.axhline(_THRESHOLD * expert, color="k", ls=":", lw=1, label="75% of expert")
             ax.set_xlabel(xlabel)
-            ax.set_ylabel("eval return (mean, min-max over lanes)")
+            ax.set_ylabel("eval return (mean, min-max over lanes;\nthin: a lane past the others)")
             ax.grid(alpha=0.3)
         axes[0].legend(fontsize=8)
         fig.suptitle(task)

@@ -11,12 +11,14 @@
 #   bash results/run.sh stop                               # kill -9: SIGTERM would checkpoint the replay
 # Runs go to /tmp/laifo_runs/runs/TASK_ALGO_gpu_STARTTIME (a later run never takes an earlier one's
 # name, here or in results/runs), logs to /tmp/laifo_runs/logs. The three processes share one
-# GPU: XLA_PYTHON_CLIENT_MEM_FRACTION 0.35 for LAIfO and for LAIL, 0.15 for BC (no replay; its
-# 1e4 steps take minutes), 0.15 left for other jobs: state-based experts at 5% each (DDPG on
+# GPU: XLA_PYTHON_CLIENT_MEM_FRACTION 0.3 for LAIfO and for LAIL, 0.1 for BC (no replay; its
+# 1e4 steps take minutes), 0.3 left for other jobs: state-based experts at 4% each (DDPG on
 # states, hidden 256, batch 1024, 16 worlds, learning rates 1e-4 and 3e-4 as two lanes: the recipe
-# of the shipped GPU experts; 20-episode evaluations choose the best policy). REPLAY_SLOTS
-# (default 1M, the paper's) can be lowered to fit two processes of several seeds: a run that
-# stops before filling it is unchanged.
+# of the shipped GPU experts; 20-episode evaluations choose the best policy). Warp's allocations and
+# each process's CUDA context lie outside these fractions, so some 15% must stay unclaimed: with
+# LAIfO, LAIL and BC at 0.35/0.35/0.15 and three experts at 0.05, LAIL died in Warp's allocator.
+# REPLAY_SLOTS (default 1M, the paper's) can be lowered to fit two processes of several seeds: a
+# run that stops before filling it is unchanged.
 # Afterwards: python -m laifo_jax.report results/
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -46,20 +48,20 @@ start)
   echo "started $task: LAIfO, LAIL and BC, $seeds seed(s) each; logs in $base/logs" ;;
 pipeline)
   task=$2; seeds=$3; slots=$4; started=$5; options=(--num-seeds "$seeds" --replay-capacity "$slots")
-  one "$task" laifo 0.35 "$started" "${options[@]}" &
+  one "$task" laifo 0.3 "$started" "${options[@]}" &
   # LAIL and BC start once LAIfO has rendered (and atomically written) the expert videos they share.
   for _ in $(seq 600); do compgen -G "experts/${task}_*.npz" > /dev/null && break; sleep 2; done
-  one "$task" lail 0.35 "$started" "${options[@]}" &
-  one "$task" bc 0.15 "$started" "${options[@]}" &
+  one "$task" lail 0.3 "$started" "${options[@]}" &
+  one "$task" bc 0.1 "$started" "${options[@]}" &
   wait ;;
 one)  # internal: detach_each's runs
   shift; one "$@" ;;
 experts)  # TASK ... [-- more train.py options, for every task]
   shift; tasks=(); while [ $# -gt 0 ] && [ "$1" != "--" ]; do tasks+=("$1"); shift; done; shift $(( $# > 0 ))
-  detach_each expert 0.05 "--hidden-dim 256 --batch-size 1024 --num-worlds 16 --sweep lr=1e-4,3e-4 --frames 1000000
+  detach_each expert 0.04 "--hidden-dim 256 --batch-size 1024 --num-worlds 16 --sweep lr=1e-4,3e-4 --frames 1000000
     --eval-every-frames 20000 --num-eval-episodes 20 $*" "${tasks[@]}" ;;
 bc)  # each renders its task's expert videos first where they are missing
-  detach_each bc 0.15 "--num-seeds 3" "${@:2}" ;;
+  detach_each bc 0.1 "--num-seeds 3" "${@:2}" ;;
 collect)
   out=${2:?dir}; mkdir -p "$out"
   # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one

@@ -1,5 +1,9 @@
 """Network shapes/init on real 84x84x9 inputs, and the random-shift augmentation."""
 
+import os
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -170,3 +174,14 @@ def test_bfloat16_convolutions_keep_float32_parameters_and_stay_close(encoder, o
     z16, z32 = fast.apply(params, obs), enc.apply(params, obs)
     assert z16.dtype == jnp.float32
     np.testing.assert_allclose(z16, z32, atol=0.05)
+
+
+def test_importing_the_package_leaves_jax_unstarted():
+    """An array made at import starts JAX's backend, which on a GPU takes 75% of its memory at once:
+    benchmarks/reference.py's PyTorch side (which imports laifo_jax for its config) then ran out of it."""
+    code = ("import jax._src.xla_bridge as xb, laifo_jax, envs, train, benchmarks.common; "
+            "print('started' if xb._backends else 'unstarted')")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    done = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.split()[-1] == "unstarted"

@@ -74,6 +74,10 @@ def test_report_shows_the_range_of_frames_where_runs_stopped_apart(tmp_path):
              observation="states", augment=False, frame_stack=1)
     row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | dac |"))
     assert "| 2 | 500-1,500 of 4,000 (cut short) | 725 +- 225 |" in row  # each lane at its own last evaluation
+    lanes = report.read_run(str(tmp_path / "a")) + report.read_run(str(tmp_path / "b"))
+    (tail_frames, tail_returns), = report._tails(lanes, "frames")  # the plot draws seed 0 past seed 1's end
+    np.testing.assert_array_equal(tail_frames, [500, 1000, 1500])
+    np.testing.assert_array_equal(tail_returns, [300, 900, 950])
 
 
 def test_report_keeps_lanes_of_different_cards_apart(tmp_path):
