@@ -12,11 +12,11 @@
 # Runs go to /tmp/laifo_runs/runs/TASK_ALGO_gpu_STARTTIME (a later run never takes an earlier one's
 # name, here or in results/runs), logs to /tmp/laifo_runs/logs. The three processes share one
 # GPU: XLA_PYTHON_CLIENT_MEM_FRACTION 0.3 for LAIfO and for LAIL, 0.1 for BC (no replay; its
-# 1e4 steps take minutes), 0.3 left for other jobs: state-based experts at 4% each (DDPG on
-# states, hidden 256, batch 1024, 16 worlds, learning rates 1e-4 and 3e-4 as two lanes: the recipe
-# of the shipped GPU experts; 20-episode evaluations choose the best policy). Warp's allocations and
-# each process's CUDA context lie outside these fractions, so some 15% must stay unclaimed: with
-# LAIfO, LAIL and BC at 0.35/0.35/0.15 and three experts at 0.05, LAIL died in Warp's allocator.
+# 1e4 steps take minutes), 0.3 left: up to four state-based experts at 4% each (DDPG on states,
+# hidden 256, batch 1024, 16 worlds, learning rates 1e-4 and 3e-4 as two lanes: the recipe of the
+# shipped GPU experts; 20-episode evaluations choose the best policy) and some 15% unclaimed, for
+# Warp's allocations and each process's CUDA context, which lie outside these fractions (with 0.35,
+# 0.35, 0.15 and three experts at 0.05, LAIL died in Warp's allocator).
 # REPLAY_SLOTS (default 1M, the paper's) can be lowered to fit two processes of several seeds: a
 # run that stops before filling it is unchanged.
 # Afterwards: python -m laifo_jax.report results/
