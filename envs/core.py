@@ -243,6 +243,7 @@ class EnvState:
     nan: jax.Array  # [N] the step just taken produced a NaN in the physics (implies done)
     last_obs: jax.Array  # [N, obs_dim] observation the step just taken ended in (before any reset)
     last_frame: jax.Array  # [N, 84, 84, 3] frame the step just taken ended in (before any reset)
+    last_qpos: jax.Array  # [N, nq] joint positions that frame shows: `render_positions` draws it again
     step_count: jax.Array  # [N] steps taken in the current episode
     nan_count: jax.Array  # [N] physics NaNs hit so far
     key: jax.Array  # [N] each world's key: its episode starts come from it alone
@@ -332,6 +333,15 @@ class Env:
         rgb = jnp.stack([(packed >> 16) & 0xFF, (packed >> 8) & 0xFF, packed & 0xFF], axis=-1)
         return rgb.astype(jnp.uint8).reshape(n, s, s, 3), d
 
+    @functools.partial(jax.jit, static_argnums=0)
+    def render_positions(self, qpos: jax.Array) -> jax.Array:
+        """[N, H, W, 3] frames of the worlds posed at joint positions `qpos` [N, nq]: the
+        frames `render` drew of the states they came from. A frame depends on positions
+        alone (body, camera and light poses are kinematics; no task here moves model
+        elements per episode), so a replay can keep positions and draw its frames again."""
+        d = self.physics.forward(self.physics.set_state(qpos=qpos))
+        return self.render(d)[0]
+
     def _repeat(self, frame: jax.Array) -> jax.Array:
         return jnp.concatenate([frame] * self.frame_stack, axis=-1)
 
@@ -349,7 +359,7 @@ class Env:
         return EnvState(
             data=d, obs=obs, pixels=self._repeat(frame), reward=jnp.zeros(n, jnp.float32),
             done=jnp.zeros(n, bool), nan=jnp.zeros(n, bool), last_obs=obs, last_frame=frame,
-            step_count=jnp.zeros(n, jnp.int32), nan_count=jnp.zeros(n, jnp.int32), key=key)
+            last_qpos=d.qpos, step_count=jnp.zeros(n, jnp.int32), nan_count=jnp.zeros(n, jnp.int32), key=key)
 
     @functools.partial(jax.jit, static_argnums=0)
     def step(self, state: EnvState, action: jax.Array) -> EnvState:
@@ -376,7 +386,7 @@ class Env:
         pixels = jnp.concatenate([state.pixels[..., 3:], last_frame], axis=-1)
         stepped = state.replace(
             data=d, obs=last_obs, pixels=pixels, reward=reward, done=done, nan=nan,
-            last_obs=last_obs, last_frame=last_frame, step_count=step_count,
+            last_obs=last_obs, last_frame=last_frame, last_qpos=d.qpos, step_count=step_count,
             nan_count=state.nan_count + nan.astype(jnp.int32))
         return jax.lax.cond(jnp.any(done), self._reset_done, lambda s: s, stepped)
 

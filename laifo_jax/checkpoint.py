@@ -2,10 +2,17 @@
 
 A checkpoint is everything `loop.train` needs to go on as if never stopped: every lane's
 parameters, optimiser states and swept values, the replay buffers (so a resumed run
-samples the same transitions; at the paper's sizes that is ~21 GB per 1M-slot lane), the
-env worlds' physics state, the running episode returns, the frame counter and every
-random key, including the evaluation key. It is written at an evaluation point, so
-resuming replays the same chunks.
+samples the same transitions), the env worlds' physics state, the running episode
+returns, the frame counter and every random key, including the evaluation key. It is
+written at an evaluation point, so resuming replays the same chunks. A pixel replay is
+kept as the joint positions of its frames, which the resumed run renders again
+(`loop.Trainer.for_checkpoint`): at the paper's sizes a lane's checkpoint is 0.1-0.3 GB
+(the agent's 0.09 GB, then actions and positions by the task) instead of 21 GB for a 1M-slot
+replay's frames, small enough to carry a run from one lent machine to the next.
+
+Arrays are named by their path in the state (`train.agent.encoder...`), so a restore
+names what is missing or extra. Checkpoints of versions before 2026-12-20 numbered their
+arrays instead; those resume only with the code version that wrote them.
 
 Layout: RUN_DIR/checkpoints/frame_000010000/ (an Orbax PyTree checkpoint). Orbax writes
 into a temporary directory and renames it when complete, so a killed write never leaves
@@ -33,15 +40,26 @@ def _is_key(x) -> bool:
     return isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
+def _named_leaves(tree) -> list[tuple[str, Any]]:
+    """(name, leaf) in tree order, a leaf named by its path: `train.replay.qpos`."""
+    return [(jax.tree_util.keystr(path, simple=True, separator="."), x)
+            for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]]
+
+
 def _flat(tree) -> dict:
-    """The tree's leaves as {index: array}: typed PRNG keys as their uint32 data, empty
+    """The tree's leaves as {name: array}: typed PRNG keys as their uint32 data, empty
     arrays left out (Orbax refuses them; `like` supplies them on restore)."""
     out = {}
-    for i, x in enumerate(jax.tree_util.tree_leaves(tree)):
+    for name, x in _named_leaves(tree):
         x = jax.random.key_data(x) if _is_key(x) else x
         if np.size(x):
-            out[f"{i:06d}"] = x
+            out[name] = x
     return out
+
+
+def _listed(names, most: int = 4) -> str:
+    names = sorted(names)
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
 def directory(run_dir: str) -> str:
@@ -69,21 +87,26 @@ def save(run_dir: str, frame: int, state: Any, keep: int = 2) -> str:
 
 def restore(path: str, like: Any) -> Any:
     """The checkpoint at `path`, restored into the structure, shapes and dtypes of `like`."""
-    leaves, treedef = jax.tree_util.tree_flatten(like)
+    named, treedef = _named_leaves(like), jax.tree_util.tree_structure(like)
     abstract = {k: jax.ShapeDtypeStruct(np.shape(v), v.dtype) for k, v in _flat(like).items()}
     checkpointer = ocp.PyTreeCheckpointer()
+    held = set(checkpointer.metadata(os.path.abspath(path)).item_metadata.tree)
+    if held and all(k.isdigit() for k in held):
+        raise ValueError(f"checkpoint {path} numbers its arrays, as laifo-jax before 2026-12-20 did; resume "
+                         "it with the code version that wrote it (config.json's code_version).")
+    if held != set(abstract):
+        raise ValueError(f"checkpoint {path} does not match this run: it lacks {_listed(set(abstract) - held) or '-'}"
+                         f" and holds {_listed(held - set(abstract)) or '-'} beside; resume with the run's own "
+                         "config and code version.")
     saved = checkpointer.restore(os.path.abspath(path), item=abstract,
                                  restore_args=ocp.checkpoint_utils.construct_restore_args(abstract))
-    if set(saved) != set(abstract):
-        raise ValueError(f"checkpoint {path} holds {len(saved)} arrays, this run has {len(abstract)}; "
-                         "resume with the run's own config and code version.")
     out = []
-    for i, ref in enumerate(leaves):
-        got = saved.get(f"{i:06d}")
+    for name, ref in named:
+        got = saved.get(name)
         if got is None:
             out.append(ref)
             continue
-        want = abstract[f"{i:06d}"]
+        want = abstract[name]
         if tuple(got.shape) != tuple(want.shape) or got.dtype != want.dtype:
             raise ValueError(f"checkpoint {path}: an array is {got.dtype}{tuple(got.shape)}, this run "
                              f"expects {want.dtype}{tuple(want.shape)}; resume with the run's own config.")

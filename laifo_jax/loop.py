@@ -126,6 +126,7 @@ def lane_keys_and_hparams(key: jax.Array, lane_info: list[dict]) -> tuple[jax.Ar
 # convolutions: the H200 ran 4 vmapped updates at half the speed of 4 separate ones, and the
 # H100 4 vmapped ones at half the speed of 4 by lax.map (BENCHMARKS.md).
 LANE_UPDATES = ("vmap", "map")
+RERENDER_WORLDS = 256  # worlds one call draws when a checkpoint's replay frames are rendered again
 
 
 def default_lane_updates(config: Config) -> str:
@@ -200,6 +201,8 @@ class Trainer:
                              f"{self.env.task.camera}; use Config.for_task({config.task_name!r}).")
         self.action_dim = self.env.action_size
         self.obs_shape = config.obs_shape if self.pixels else (self.env.observation_size,)
+        # A pixel replay keeps each frame's joint positions: checkpoints hold those, not frames.
+        self.qpos_size = self.env.task.model.nq if self.pixels else 0
         self.updates_per_step, self.update_period = _updates_schedule(config)
         self._init_agent = jax.jit(self._init_agent_fn)
         self._metric_names = None
@@ -249,6 +252,10 @@ class Trainer:
         """What a replay slot stores of the current observation: its newest frame, or the state."""
         return s.pixels[..., -3:] if self.pixels else s.obs
 
+    def _qpos(self, qpos):
+        """[K, W, nq] joint positions for a pixel replay to keep beside its frames; None for states."""
+        return self._per_lane(qpos) if self.qpos_size else None
+
     # -- init -------------------------------------------------------------------------
 
     def replay_bytes(self) -> int:
@@ -256,7 +263,7 @@ class Trainer:
         rewards, flags)."""
         cfg = self.config
         frame = cfg.frame_size * cfg.frame_size * 3 if self.pixels else 4 * self.obs_shape[0]
-        return self.local_lanes * cfg.replay_capacity * (frame + 4 * self.action_dim + 4 + 1)
+        return self.local_lanes * cfg.replay_capacity * (frame + 4 * self.action_dim + 4 + 1 + 4 * self.qpos_size)
 
     def check_memory(self) -> None:
         """Refuse, before allocating, replay buffers that cannot fit the device (MemoryError)."""
@@ -294,8 +301,10 @@ class Trainer:
         # A lane's worlds draw their episodes from the lane's env key alone.
         env_state = self.env.reset(self._flat(jax.vmap(lambda kk: jax.random.split(kk, cfg.num_worlds))(env_key)))
         shape = None if self.pixels else self.obs_shape
-        buf = jax.vmap(lambda _: replay_lib.from_config(cfg, cfg.num_worlds, self.action_dim, shape))(jnp.arange(k))
-        buf = jax.vmap(replay_lib.add_reset)(buf, self._per_lane(self._newest(env_state)))
+        buf = jax.vmap(lambda _: replay_lib.from_config(cfg, cfg.num_worlds, self.action_dim, shape,
+                                                        self.qpos_size))(jnp.arange(k))
+        buf = jax.vmap(replay_lib.add_reset)(buf, self._per_lane(self._newest(env_state)), None,
+                                             self._qpos(env_state.data.qpos))
         return TrainState(agent=agents, replay=buf, env=env_state,
                           episode_return=jnp.zeros((k * cfg.num_worlds,), jnp.float32),
                           frame=jnp.zeros((), jnp.int32), key=lane_key)
@@ -327,7 +336,8 @@ class Trainer:
         last = env_state.last_frame if self.pixels else env_state.last_obs
         buf = jax.vmap(replay_lib.add)(
             ts.replay, action, self._per_lane(env_state.reward), self._per_lane(last),
-            self._per_lane(env_state.done), self._per_lane(self._newest(env_state)))
+            self._per_lane(env_state.done), self._per_lane(self._newest(env_state)),
+            self._qpos(env_state.last_qpos), self._qpos(env_state.data.qpos))
         frame = ts.frame + w
         episode_return = ts.episode_return + env_state.reward
 
@@ -344,6 +354,40 @@ class Trainer:
                         episode_return=jnp.where(env_state.done, 0.0, episode_return),
                         frame=frame, key=ks[:, 0])
         return ts, log
+
+    # -- checkpoints ------------------------------------------------------------------
+
+    def for_checkpoint(self, ts: TrainState) -> TrainState:
+        """`ts` as a checkpoint keeps it: a pixel replay without its frames (21 GB per 1M
+        slots), which `from_checkpoint` renders again from the joint positions kept beside them
+        (4 * nq bytes a slot)."""
+        return ts.replace(replay=ts.replay.replace(frames=None)) if self.qpos_size else ts
+
+    def frames_like(self, ts: TrainState) -> Optional[jax.ShapeDtypeStruct]:
+        """Shape, dtype and placement of the replay frames `from_checkpoint` restores (None: kept)."""
+        f = ts.replay.frames
+        return jax.ShapeDtypeStruct(f.shape, f.dtype, sharding=f.sharding) if self.qpos_size else None
+
+    def from_checkpoint(self, saved: TrainState, frames_like: Optional[jax.ShapeDtypeStruct]) -> TrainState:
+        """A restored `for_checkpoint` state with every written replay slot's frame rendered
+        again from its joint positions, placed as `frames_like`; unwritten slots are zeros, as
+        in the running buffer."""
+        if frames_like is None:
+            return saved
+        cfg = self.config
+        written = np.nonzero(np.asarray(jax.vmap(replay_lib.written_mask)(saved.replay)))  # [K, W, T] -> indices
+        qpos = np.asarray(saved.replay.qpos)[written]
+        frames = np.zeros(frames_like.shape, frames_like.dtype)
+        n = len(qpos)
+        if n:
+            worlds = min(n, RERENDER_WORLDS)
+            env = envs.make(cfg.task_name, worlds, render=True, frame_size=cfg.frame_size, physics_impl=cfg.physics)
+            for i in range(0, n, worlds):
+                part = qpos[i:i + worlds]
+                fill = np.repeat(part[:1], worlds - len(part), axis=0)  # the last call's spare worlds
+                drawn = np.asarray(env.render_positions(jnp.asarray(np.concatenate([part, fill]))))
+                frames[tuple(ix[i:i + worlds] for ix in written)] = drawn[:len(part)]
+        return saved.replace(replay=saved.replay.replace(frames=jax.device_put(frames, frames_like.sharding)))
 
     def metric_names(self, ts: TrainState, expert: ExpertBuffer) -> list[str]:
         """Names of the update metrics (traces one update; no compilation)."""
@@ -572,7 +616,9 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
     summary = {}  # nothing trained before the first evaluation
     steps, evaluate_now, last_checkpoint = 0, True, None
     if resume:
-        like = {"train": ts, "eval_key": eval_key, "elapsed_s": jnp.zeros((), jnp.float32)}
+        like = {"train": trainer.for_checkpoint(ts), "eval_key": eval_key, "elapsed_s": jnp.zeros((), jnp.float32)}
+        frames_like = trainer.frames_like(ts)
+        del ts  # the fresh replay's frames go before the restored ones are drawn
         restored = checkpoint.restore_latest(run_dir, like)
         if restored is None:
             raise FileNotFoundError(f"no checkpoint to resume from in {checkpoint.directory(run_dir)!r}; "
@@ -581,7 +627,8 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
         if last_checkpoint // w >= total_steps:
             raise RunComplete(f"the run in {run_dir!r} is complete (its newest checkpoint is at frame "
                               f"{last_checkpoint:,} of {cfg.num_train_frames:,}); there is nothing to resume.")
-        ts, eval_key, elapsed_before = state["train"], state["eval_key"], float(state["elapsed_s"])
+        ts = trainer.from_checkpoint(state["train"], frames_like)
+        eval_key, elapsed_before = state["eval_key"], float(state["elapsed_s"])
         steps, evaluate_now = last_checkpoint // w, False  # that frame's evaluation is logged
         if log is not None:
             log.keep_until(last_checkpoint)
@@ -594,7 +641,7 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
         video.write_expert_video(run_dir, expert_clips)
 
     def save(frame, elapsed):
-        checkpoint.save(run_dir, frame, {"train": ts, "eval_key": eval_key,
+        checkpoint.save(run_dir, frame, {"train": trainer.for_checkpoint(ts), "eval_key": eval_key,
                                          "elapsed_s": jnp.asarray(elapsed, jnp.float32)})
         return frame
 

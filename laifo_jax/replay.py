@@ -8,19 +8,22 @@ Agent buffer (`ReplayBuffer`)
 -----------------------------
 One ring of `T = capacity // num_worlds` slots per world ([W, T, ...] arrays). A slot is
 
-    (frame [H, W, 3], action [A], reward, first)
+    (frame [H, W, 3], action [A], reward, first, qpos [Q])
 
 `first=True` marks the first frame of an episode (the reset frame; its action and
 reward are 0). Otherwise `frame` is the frame the env produced after taking `action`,
 and `reward` is that step's reward. Slots of one world are written in time order.
+`qpos` holds the joint positions the frame was rendered from (Q = 0: none kept): a frame
+depends on them alone, so a checkpoint keeps them in place of the frames (84x84x3 bytes
+against 4*nq) and the env draws the frames again on resume (`envs.core.Env.render_positions`).
 
 Writing, with the env's semantics (see `envs/core.py`: after each step the env reports
 `last_frame`, the frame the step ended in before any auto-reset, `reward`, `done`, and,
 where done, the new episode's first frame in `pixels[..., -3:]`):
 
-    buf = add_reset(buf, first_frame)          # once, after env.reset: [W, H, W, 3]
+    buf = add_reset(buf, first_frame, qpos=first_qpos)   # once, after env.reset: [W, H, W, 3]
     loop:
-        buf = add(buf, action, reward, last_frame, done, reset_frame)
+        buf = add(buf, action, reward, last_frame, done, reset_frame, last_qpos, reset_qpos)
         # == add_env_step(buf, action, env_state)
 
 `add` writes one step slot (last_frame, action, reward, first=False) for every world
@@ -96,6 +99,7 @@ class ReplayBuffer:
     action: jax.Array  # [W, T, A] float32, action that led to the slot's frame
     reward: jax.Array  # [W, T] float32, reward of that step
     first: jax.Array  # [W, T] bool, slot holds an episode's first frame
+    qpos: jax.Array  # [W, T, Q] float32 joint positions the slot's frame shows (Q = 0: not kept)
     pos: jax.Array  # [W] int32, next slot to write
     filled: jax.Array  # [W] int32, slots written so far, saturating at T
     frame_stack: int = struct.field(pytree_node=False, default=3)
@@ -103,22 +107,24 @@ class ReplayBuffer:
     discount: float = struct.field(pytree_node=False, default=0.99)
     frame_ndim: int = struct.field(pytree_node=False, default=3)  # 3: [H, W, C] images; 1: [S] states
 
+    # From `first`, not `frames`: a checkpoint's buffer has no frames (None) until re-rendered.
     @property
     def num_worlds(self) -> int:
-        return self.frames.shape[-2 - self.frame_ndim]
+        return self.first.shape[-2]
 
     @property
     def slots_per_world(self) -> int:
-        return self.frames.shape[-1 - self.frame_ndim]
+        return self.first.shape[-1]
 
 
 def create(capacity: int, num_worlds: int, action_dim: int, frame_shape=(84, 84, 3),
-           frame_stack: int = 3, n_step: int = 3, discount: float = 0.99) -> ReplayBuffer:
+           frame_stack: int = 3, n_step: int = 3, discount: float = 0.99, qpos_size: int = 0) -> ReplayBuffer:
     """An empty buffer of `capacity` slots in total (capacity // num_worlds per world).
 
     frame_shape: (H, W, C) uint8 frames, or (S,) float32 state vectors (stacks then
     concatenate along the last axis as well). Memory ~ capacity * prod(frame_shape) bytes
-    for frames (1M 84x84x3 frames: 21.2 GB).
+    for frames (1M 84x84x3 frames: 21.2 GB). qpos_size: joint positions kept per slot
+    (the model's nq, for frames a checkpoint re-renders; 0: none).
     """
     if num_worlds < 1:
         raise ValueError(f"replay.create: num_worlds must be >= 1, got {num_worlds}.")
@@ -137,20 +143,24 @@ def create(capacity: int, num_worlds: int, action_dim: int, frame_shape=(84, 84,
         action=jnp.zeros((w, t, action_dim), jnp.float32),
         reward=jnp.zeros((w, t), jnp.float32),
         first=jnp.zeros((w, t), bool),
+        qpos=jnp.zeros((w, t, qpos_size), jnp.float32),
         pos=jnp.zeros((w,), jnp.int32),
         filled=jnp.zeros((w,), jnp.int32),
         frame_stack=frame_stack, n_step=n_step, discount=float(discount), frame_ndim=len(frame_shape))
 
 
-def from_config(config, num_worlds: int, action_dim: int, frame_shape=None) -> ReplayBuffer:
+def from_config(config, num_worlds: int, action_dim: int, frame_shape=None, qpos_size: int = 0) -> ReplayBuffer:
     """frame_shape: default (frame_size, frame_size, 3); pass (state_dim,) for states."""
     s = config.frame_size
     return create(config.replay_capacity, num_worlds, action_dim, frame_shape or (s, s, 3),
-                  config.frame_stack, config.n_step, config.discount)
+                  config.frame_stack, config.n_step, config.discount, qpos_size)
 
 
-def _write(buf: ReplayBuffer, mask, frame, action, reward, first) -> ReplayBuffer:
+def _write(buf: ReplayBuffer, mask, frame, action, reward, first, qpos) -> ReplayBuffer:
     """Write one slot for each world where `mask`, at its write pointer."""
+    if qpos is None and buf.qpos.shape[-1]:
+        raise ValueError("replay: this buffer keeps the joint positions of its frames (qpos_size > 0), "
+                         "for checkpoints to re-render them; pass qpos (last_qpos / reset_qpos) with each frame.")
     t = buf.slots_per_world
     w = jnp.arange(buf.num_worlds)
     idx = jnp.where(mask, buf.pos, t)  # out of range -> dropped
@@ -160,28 +170,32 @@ def _write(buf: ReplayBuffer, mask, frame, action, reward, first) -> ReplayBuffe
         action=put(buf.action, action),
         reward=put(buf.reward, reward),
         first=put(buf.first, first),
+        qpos=buf.qpos if qpos is None else put(buf.qpos, qpos),
         pos=jnp.where(mask, (buf.pos + 1) % t, buf.pos),
         filled=jnp.where(mask, jnp.minimum(buf.filled + 1, t), buf.filled))
 
 
-def add_reset(buf: ReplayBuffer, first_frame: jax.Array, mask=None) -> ReplayBuffer:
-    """Start an episode in every world (or those in `mask`): write its first frame."""
+def add_reset(buf: ReplayBuffer, first_frame: jax.Array, mask=None, qpos=None) -> ReplayBuffer:
+    """Start an episode in every world (or those in `mask`): write its first frame (and
+    the joint positions [W, Q] it shows, if the buffer keeps them)."""
     w = buf.num_worlds
     mask = jnp.ones((w,), bool) if mask is None else jnp.asarray(mask, bool)
     a = jnp.zeros((w, buf.action.shape[-1]), jnp.float32)
-    return _write(buf, mask, first_frame, a, jnp.zeros((w,)), jnp.ones((w,), bool))
+    return _write(buf, mask, first_frame, a, jnp.zeros((w,)), jnp.ones((w,), bool), qpos)
 
 
-def add(buf: ReplayBuffer, action, reward, last_frame, done, reset_frame) -> ReplayBuffer:
+def add(buf: ReplayBuffer, action, reward, last_frame, done, reset_frame,
+        last_qpos=None, reset_qpos=None) -> ReplayBuffer:
     """Record one env step of all worlds.
 
     action [W, A]: the action taken; reward [W]; last_frame [W, H, W, 3]: the frame the
     step ended in (before any auto-reset); done [W]: the episode ended; reset_frame
-    [W, H, W, 3]: the new episode's first frame (read where done only).
+    [W, H, W, 3]: the new episode's first frame (read where done only). last_qpos and
+    reset_qpos [W, Q]: the joint positions those frames show (for a buffer that keeps them).
     """
     w = buf.num_worlds
-    buf = _write(buf, jnp.ones((w,), bool), last_frame, action, reward, jnp.zeros((w,), bool))
-    return add_reset(buf, reset_frame, done)
+    buf = _write(buf, jnp.ones((w,), bool), last_frame, action, reward, jnp.zeros((w,), bool), last_qpos)
+    return add_reset(buf, reset_frame, done, reset_qpos)
 
 
 def add_env_step(buf: ReplayBuffer, action, env_state) -> ReplayBuffer:
@@ -189,8 +203,16 @@ def add_env_step(buf: ReplayBuffer, action, env_state) -> ReplayBuffer:
     if buf.frame_ndim == 1:  # a state buffer stores the flat state observation
         return add(buf, action, env_state.reward, env_state.last_obs, env_state.done, env_state.obs)
     c = buf.frames.shape[-1]
+    keeps_qpos = buf.qpos.shape[-1] > 0
     return add(buf, action, env_state.reward, env_state.last_frame, env_state.done,
-               env_state.pixels[..., -c:])
+               env_state.pixels[..., -c:], env_state.last_qpos if keeps_qpos else None,
+               env_state.data.qpos if keeps_qpos else None)
+
+
+def written_mask(buf: ReplayBuffer) -> jax.Array:
+    """[W, T] bool: the slot holds a written frame (not yet written slots are zeros)."""
+    age = (buf.pos[:, None] - 1 - jnp.arange(buf.slots_per_world)[None, :]) % buf.slots_per_world
+    return age < buf.filled[:, None]
 
 
 def _stack_offsets(first, w, j, frame_stack: int, t: int):

@@ -8,7 +8,16 @@
 #   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times (a call
 #                                                          # cut short by the device budget still returns the last)
 #   bash results/run.sh ingest DIR                         # here: -> results/runs/NAME (+ expert runs to ship)
-#   bash results/run.sh stop                               # kill -9: SIGTERM would checkpoint the replay
+#   bash results/run.sh carry RUN DIR N                    # RUN's newest checkpoint + small files, in
+#                                                          # 15-MiB parts: the next N not yet handed -> DIR
+#   bash results/run.sh bring DEST DIR [DIR ...]           # here: the carried parts -> DEST/RUN
+#   bash results/run.sh send RUN_DIR PARTS                 # here: RUN_DIR -> PARTS/K/ (45 MiB each)
+#   bash results/run.sh stop                               # kill -9 (a SIGTERM'd run checkpoints first)
+# Carrying a run to the next lent machine (a pixel lane's checkpoint is 0.1-0.3 GB, its replay kept as
+# joint positions): `carry` on the GPU, call after call until every part is out; here
+# `bring DEST DIR...` joins the fetched parts into DEST/RUN and `send DEST/RUN PARTS` splits
+# it into carry-sized parts (PARTS/1, PARTS/2, ...) whose `place.sh`, sourced on the next
+# machine one part per call, rebuilds /tmp/laifo_runs/runs/RUN for `train.py --resume`.
 # Runs go to /tmp/laifo_runs/runs/TASK_ALGO_gpu_STARTTIME (a later run never takes an earlier one's
 # name, here or in results/runs), logs to /tmp/laifo_runs/logs. The three processes share one
 # GPU: XLA_PYTHON_CLIENT_MEM_FRACTION 0.3 for LAIfO and for LAIL, 0.1 for BC (no replay; its
@@ -22,7 +31,7 @@
 # Afterwards: python -m laifo_jax.report results/
 set -euo pipefail
 cd "$(dirname "$0")/.."
-base=/tmp/laifo_runs
+base=${LAIFO_RUNS:-/tmp/laifo_runs}  # LAIFO_RUNS: elsewhere (the tests)
 # One run, in the foreground; no evaluation videos: what comes back from a lent machine is the small files.
 one() {  # TASK ALGO MEM_FRACTION STARTED [train.py options]
   local task=$1 algo=$2 mem=$3 started=$4; shift 4
@@ -89,6 +98,55 @@ ingest)
     fi
   done
   rm -rf "$tmp" ;;
+carry)
+  run=${2:?run name}; out=${3:?dir}; n=${4:?parts}; c=$base/carry/$run; mkdir -p "$out"
+  if [ ! -f "$c/SHA256" ]; then
+    pid=$(pgrep -f "train.py .*$base/runs/$run( |$)" || true)  # started with --out-dir or --resume
+    [ -z "$pid" ] || kill -STOP $pid  # no newer checkpoint replaces this one while it is read
+    # complete ones only: Orbax writes into frame_N.orbax-checkpoint-tmp-* and renames when done
+    newest=$(ls -d "$base/runs/$run"/checkpoints/frame_* 2>/dev/null | grep -E '/frame_[0-9]{12}$' | sort | tail -n 1 || true)
+    if [ -z "$newest" ]; then
+      [ -z "$pid" ] || kill -CONT $pid; echo "$run: no complete checkpoint in $base/runs/$run yet" >&2; exit 1
+    fi
+    rm -rf "$c"; mkdir -p "$c"
+    tar -cf "$c/run.tar" -C "$base/runs" --exclude=checkpoints "$run"
+    tar -rf "$c/run.tar" -C "$base/runs" "${newest#$base/runs/}"
+    [ -z "$pid" ] || kill -CONT $pid
+    (cd "$c" && split -b 15M -d -a 2 run.tar "$run.part_" && sha256sum run.tar | cut -d' ' -f1 > SHA256 && rm run.tar)
+    echo "$run: $(basename "$newest"), $(ls "$c"/*.part_* | wc -l) parts"
+  fi
+  cp "$c/SHA256" "$out/$run.SHA256"
+  for f in $(ls "$c"/*.part_* 2>/dev/null | head -n "$n"); do mv "$f" "$out/"; done
+  echo "$run: $(ls "$c"/*.part_* 2>/dev/null | wc -l) parts still to carry" ;;
+bring)  # here: DEST DIR... (the fetched dirs holding RUN.part_NN and RUN.SHA256)
+  dest=${2:?dest}; shift 2; sha=$(ls "$1"/*.SHA256 | head -n 1); run=$(basename "$sha" .SHA256)
+  tmp=$(mktemp -d); cat $(for d in "$@"; do ls "$d/$run".part_* 2>/dev/null; done | sort -t_ -k2) > "$tmp/run.tar"
+  [ "$(sha256sum "$tmp/run.tar" | cut -d' ' -f1)" = "$(cat "$sha")" ] || { echo "$run: parts missing or mixed (checksum)" >&2; exit 1; }
+  mkdir -p "$dest" && tar -xf "$tmp/run.tar" -C "$dest" && rm -rf "$tmp"
+  echo "$dest/$run: $(ls "$dest/$run/checkpoints")" ;;
+send)  # here: RUN_DIR PARTS_DIR
+  src=${2:?run dir}; parts=${3:?parts dir}; run=$(basename "$src"); rm -rf "$parts"; mkdir -p "$parts"
+  tar -cf "$parts/run.tar" -C "$(dirname "$src")" "$run"
+  (cd "$parts" && split -b 45M -d -a 1 run.tar part_ && sha256sum run.tar | cut -d' ' -f1 > SHA256 && rm run.tar)
+  n=$(ls "$parts"/part_* | wc -l)
+  for f in "$parts"/part_*; do
+    d="$parts/$(( ${f##*_} + 1 ))"; mkdir -p "$d"; mv "$f" "$d/"; cp "$parts/SHA256" "$d/"
+    echo "$run" > "$d/RUN"; echo "$n" > "$d/NPARTS"
+    cat > "$d/place.sh" <<'PLACE'
+# Sourced on the GPU machine, one part per call; the last rebuilds /tmp/laifo_runs/runs/RUN.
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"; run=$(cat "$here/RUN"); b=${LAIFO_RUNS:-/tmp/laifo_runs}
+s=$b/carry_in/$run; mkdir -p "$s" "$b/runs"; cp "$here"/part_* "$s/"
+if [ "$(ls "$s"/part_* | wc -l)" -lt "$(cat "$here/NPARTS")" ]; then
+  echo "$run: $(ls "$s"/part_* | wc -l) of $(cat "$here/NPARTS") parts placed; carry the next"
+elif cat "$s"/part_* > "$s/run.tar" && [ "$(sha256sum "$s/run.tar" | cut -d' ' -f1)" = "$(cat "$here/SHA256")" ]; then
+  tar -xf "$s/run.tar" -C "$b/runs" && rm -rf "$s" && echo "placed $b/runs/$run"
+else
+  echo "$run: checksum mismatch (parts of different sends?)"; rm -f "$s/run.tar"
+fi
+PLACE
+  done
+  rm "$parts/SHA256"
+  echo "$run: $n part(s) in $parts/1..$n; on the GPU, one call each: source $parts/K/place.sh" ;;
 stop)
   pkill -9 -f "train.py --env" || true ;;
 *)

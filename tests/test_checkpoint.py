@@ -1,5 +1,7 @@
 """Checkpoints: a run stopped by a signal and resumed ends exactly as an uninterrupted
-run; a damaged newest checkpoint falls back to the one before; train.py --resume."""
+run, on states and on pixels (whose replay frames the checkpoint keeps as joint positions
+and the resumed run renders again); a damaged newest checkpoint falls back to the one
+before; a checkpoint of another run is refused by name; train.py --resume."""
 
 import csv
 import os
@@ -7,6 +9,7 @@ import signal
 
 import jax
 import numpy as np
+import orbax.checkpoint as ocp
 import pytest
 
 import train
@@ -17,14 +20,19 @@ from tests.test_train import TASK, TINY, expert_file  # noqa: F401  (fixture)
 LANES = [{"seed": 0}, {"seed": 1}]
 
 
-def tiny_config():
-    return Config.for_states(TASK, algo="laifo", batch_size=8, hidden_dim=32, replay_capacity=400,
-                             seed_frames=60, num_expl_steps=20, num_train_frames=120, eval_every_frames=40,
-                             num_eval_episodes=2, num_worlds=2, episode_steps=30, num_expert_episodes=2)
+TINY_RUN = dict(algo="laifo", batch_size=8, hidden_dim=32, replay_capacity=400, seed_frames=60, num_expl_steps=20,
+                num_train_frames=120, eval_every_frames=40, num_eval_episodes=2, num_worlds=2, episode_steps=30,
+                num_expert_episodes=2)
 
 
-def run(run_dir, expert_path, resume=False, stop_at=None, checkpoint_every=0):
-    cfg = tiny_config()
+def tiny_config(pixels=False):
+    if pixels:
+        return Config.for_task(TASK, frame_size=32, feature_dim=8, **TINY_RUN)
+    return Config.for_states(TASK, **TINY_RUN)
+
+
+def run(run_dir, expert_path, resume=False, stop_at=None, checkpoint_every=0, pixels=False):
+    cfg = tiny_config(pixels)
     expert = loop.load_expert_buffer(cfg, str(expert_path))
 
     def on_eval(agents, frame, returns):
@@ -45,15 +53,23 @@ def rows(run_dir):
         return list(csv.DictReader(f))
 
 
-def test_stopped_and_resumed_run_equals_an_uninterrupted_run(tmp_path, expert_file):  # noqa: F811
-    full, _, stopped = run(tmp_path / "full", expert_file)
+@pytest.mark.parametrize("pixels", [False, True], ids=["states", "pixels"])
+def test_stopped_and_resumed_run_equals_an_uninterrupted_run(tmp_path, expert_file, pixels):  # noqa: F811
+    full, _, stopped = run(tmp_path / "full", expert_file, pixels=pixels)
     assert not stopped
-    _, _, stopped = run(tmp_path / "cut", expert_file, stop_at=40)
+    _, _, stopped = run(tmp_path / "cut", expert_file, stop_at=40, pixels=pixels)
     assert stopped and checkpoint.frames_saved(str(tmp_path / "cut")) == [40]
     assert max(int(r["frame"]) for r in rows(tmp_path / "cut")) == 40
-    resumed, history, stopped = run(tmp_path / "cut", expert_file, resume=True)
+    if pixels:  # the checkpoint holds joint positions, not frames
+        held = ocp.PyTreeCheckpointer().metadata(str(tmp_path / "cut" / "checkpoints" / "frame_000000000040"))
+        assert "train.replay.qpos" in held.item_metadata.tree and "train.replay.frames" not in held.item_metadata.tree
+    resumed, history, stopped = run(tmp_path / "cut", expert_file, resume=True, pixels=pixels)
     assert not stopped and [h["frame"] for h in history] == [80, 120]
-    for a, b in zip(jax.tree_util.tree_leaves(full.agent), jax.tree_util.tree_leaves(resumed.agent)):
+    # the frames drawn again are the frames the run rendered, bit for bit: the replay never
+    # wraps, so the slots written before the checkpoint are still there at the end
+    assert np.asarray(full.replay.filled).max() < full.replay.slots_per_world
+    for a, b in zip(jax.tree_util.tree_leaves(full), jax.tree_util.tree_leaves(resumed)):
+        a, b = (jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key) else x for x in (a, b))
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(jax.random.key_data(full.key), jax.random.key_data(resumed.key))
     want, got = rows(tmp_path / "full"), rows(tmp_path / "cut")

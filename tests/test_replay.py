@@ -221,6 +221,24 @@ def test_add_env_step_reads_env_state():
     np.testing.assert_array_equal(np.asarray(buf.reward[:, 1]), [1.0, 2.0])
 
 
+def test_a_buffer_keeping_joint_positions_writes_them_beside_each_frame():
+    Env = namedtuple("Env", "reward last_frame done pixels last_qpos data")
+    Data = namedtuple("Data", "qpos")
+    w = 2
+    buf = replay.create(40, w, 1, (2, 2, 3), 3, 1, GAMMA, qpos_size=2)
+    with pytest.raises(ValueError, match="keeps the joint positions.*pass qpos"):
+        replay.add_reset(buf, jnp.zeros((w, 2, 2, 3), jnp.uint8))
+    buf = replay.add_reset(buf, jnp.zeros((w, 2, 2, 3), jnp.uint8), qpos=jnp.full((w, 2), 1.0))
+    frames = jnp.zeros((w, 2, 2, 9), jnp.uint8)
+    env = Env(jnp.zeros(w), frames[..., :3], jnp.array([True, False]), frames, jnp.full((w, 2), 2.0),
+              Data(jnp.full((w, 2), 3.0)))
+    buf = replay.add_env_step(buf, jnp.ones((w, 1)), env)
+    # world 0: reset (1), the step's last positions (2), the new episode's (3); world 1 did not reset
+    np.testing.assert_array_equal(np.asarray(buf.qpos[0, :3, 0]), [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(np.asarray(buf.qpos[1, :3, 0]), [1.0, 2.0, 0.0])
+    np.testing.assert_array_equal(np.asarray(replay.written_mask(buf))[:, :4], [[1, 1, 1, 0], [1, 1, 0, 0]])
+
+
 def test_capacity_too_small_is_a_clear_error():
     with pytest.raises(ValueError, match="capacity"):
         replay.create(10, 4, 1)

@@ -1,0 +1,62 @@
+"""results/run.sh carries a run from one lent machine to the next: `carry` hands out its
+newest checkpoint and small files in parts, a few per call; `bring` joins them here;
+`send` splits the run again and each part's `place.sh` rebuilds it, byte for byte."""
+
+import filecmp
+import os
+import subprocess
+
+RUN_SH = os.path.join(os.path.dirname(__file__), "..", "results", "run.sh")
+
+
+def sh(cmd, base, cwd=None):
+    env = {**os.environ, "LAIFO_RUNS": str(base)}
+    out = subprocess.run(["bash", "-c", cmd], env=env, cwd=cwd, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    return out.stdout
+
+
+def same_tree(a, b):
+    cmp = filecmp.dircmp(a, b)
+    assert not cmp.left_only and not cmp.right_only and not cmp.diff_files, (cmp.left_only, cmp.right_only)
+    for sub in cmp.common_dirs:
+        same_tree(os.path.join(a, sub), os.path.join(b, sub))
+
+
+def test_a_carried_run_is_rebuilt_byte_for_byte_with_only_its_newest_checkpoint(tmp_path):
+    gpu, later = tmp_path / "gpu", tmp_path / "next_gpu"
+    run = gpu / "runs" / "r1"
+    (run / "checkpoints" / "frame_000000010000").mkdir(parents=True)
+    (run / "checkpoints" / "frame_000000020000").mkdir()
+    (run / "policies").mkdir()
+    (run / "checkpoints" / "frame_000000010000" / "older").write_bytes(b"old")
+    (run / "checkpoints" / "frame_000000020000" / "d").write_bytes(os.urandom(40 << 20))  # 3 parts of 15 MiB
+    (run / "metrics.csv").write_text("frame,lane\n0,0\n")
+    first = sh(f"bash {RUN_SH} carry r1 {tmp_path}/call1 2", gpu)
+    assert "frame_000000020000, 3 parts" in first and "1 parts still to carry" in first
+    assert "0 parts still to carry" in sh(f"bash {RUN_SH} carry r1 {tmp_path}/call2 2", gpu)
+    assert sorted(os.listdir(tmp_path / "call2")) == ["r1.SHA256", "r1.part_02"]
+
+    sh(f"bash {RUN_SH} bring {tmp_path}/here {tmp_path}/call1 {tmp_path}/call2", gpu)
+    want = tmp_path / "want"
+    (want / "checkpoints").mkdir(parents=True)
+    sh(f"cp -r {run}/metrics.csv {run}/policies {want}/ && cp -r {run}/checkpoints/frame_000000020000 "
+       f"{want}/checkpoints/", gpu)
+    same_tree(want, tmp_path / "here" / "r1")
+
+    sent = sh(f"bash {RUN_SH} send {tmp_path}/here/r1 {tmp_path}/parts", gpu)
+    assert "1 part(s)" in sent
+    placed = sh(f"source {tmp_path}/parts/1/place.sh", later)
+    assert "placed" in placed
+    same_tree(want, later / "runs" / "r1")
+
+
+def test_bring_refuses_parts_that_do_not_make_the_run(tmp_path):
+    gpu = tmp_path / "gpu"
+    (gpu / "runs" / "r1" / "checkpoints" / "frame_000000010000").mkdir(parents=True)
+    (gpu / "runs" / "r1" / "checkpoints" / "frame_000000010000" / "d").write_bytes(os.urandom(20 << 20))
+    sh(f"bash {RUN_SH} carry r1 {tmp_path}/call1 1", gpu)  # the second of two parts never came
+    out = subprocess.run(["bash", RUN_SH, "bring", str(tmp_path / "here"), str(tmp_path / "call1")],
+                         capture_output=True, text=True)
+    assert out.returncode != 0 and "parts missing or mixed" in out.stderr
+    assert not (tmp_path / "here" / "r1").exists()
