@@ -107,3 +107,15 @@ def test_train_py_resume_takes_the_runs_own_settings(tmp_path, expert_file):  # 
         train.main(["--resume", str(out), "--frames", "10"])
     with pytest.raises(SystemExit, match="no .*config.json; is it a train.py run directory"):
         train.main(["--resume", str(tmp_path / "nothing")])
+
+
+def test_a_checkpoint_of_another_state_is_refused_by_name(tmp_path):
+    checkpoint.save(str(tmp_path), 10, {"a": np.ones(2), "b": {"c": np.zeros(3)}})
+    path = str(tmp_path / "checkpoints" / "frame_000000000010")
+    restored = checkpoint.restore(path, {"a": np.zeros(2), "b": {"c": np.ones(3)}})
+    np.testing.assert_array_equal(restored["a"], np.ones(2))
+    with pytest.raises(ValueError, match=r"does not match this run: it lacks d and holds b\.c beside"):
+        checkpoint.restore(path, {"a": np.ones(2), "d": np.zeros(3)})
+    ocp.PyTreeCheckpointer().save(str(tmp_path / "numbered"), {"000000": np.ones(2)})  # as before 2026-12-20
+    with pytest.raises(ValueError, match="numbers its arrays.*with the code version that wrote it"):
+        checkpoint.restore(str(tmp_path / "numbered"), {"a": np.ones(2)})
