@@ -487,8 +487,17 @@ class RunLog:
         self._file = open(self.path, "w", newline="")
 
     def keep_until(self, frame: int):
-        """Drop the rows after `frame` (atomically) and append from there."""
+        """Drop the rows after `frame` (atomically) and append from there; config.json's
+        `resumes` records where the run went on (frame, device, code version), since a run
+        carried from one lent machine to the next may go on on another card."""
         self._file.close()
+        config_path = os.path.join(self.out_dir, "config.json")
+        with open(config_path) as f:
+            saved = json.load(f)
+        saved.setdefault("resumes", []).append(
+            {"frame": frame, "device": device_description(), "code_version": code_version(),
+             "at": datetime.datetime.now().isoformat(timespec="seconds")})
+        write_text_atomic(config_path, json.dumps(saved, indent=2) + "\n")
         with open(self.path, newline="") as f:
             reader = csv.DictReader(f)
             fields, rows = reader.fieldnames, [r for r in reader if r.get("frame", "").isdigit()

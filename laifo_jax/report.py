@@ -87,10 +87,16 @@ def read_run(run_dir: str) -> list[Lane]:
         frames, elapsed, returns = (np.asarray(c) for c in zip(*sorted(rows[i])))
         lanes.append(Lane(run=run_dir, task=config["task_name"], algo=algo_name(config, info), frames=frames,
                           elapsed_s=elapsed, returns=returns, target_frames=int(config[budget]),
-                          device=run.get("device", "unknown"), started=run.get("started", "")[:10],
+                          device=_devices(run), started=run.get("started", "")[:10],
                           hparams={k: v for k, v in {**_DEFAULTS, **config, **info}.items()
                                    if k not in _NOT_SETTINGS}))
     return lanes
+
+
+def _devices(run: dict) -> str:
+    """The card a run started on, then each other card it was resumed on ("A + B")."""
+    devices = [run.get("device", "unknown")] + [r["device"] for r in run.get("resumes", []) if "device" in r]
+    return " + ".join(dict.fromkeys(devices))
 
 
 def run_line(run_dir: str, root: str) -> str:

@@ -9,6 +9,7 @@ from laifo_jax import experts, report
 from laifo_jax.config import Config
 from laifo_jax.loop import RunLog
 from laifo_jax.policy import load_policy
+from laifo_jax.provenance import device_description
 
 
 def fake_run(root, name, task, algo, returns_per_lane, lane_info=None, frames=1000, **config):
@@ -48,12 +49,20 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
     assert (tmp_path / "README.md").read_text() == body
 
 
-def test_report_lists_a_resumed_runs_commands_on_its_line(tmp_path):
+def test_report_lists_a_resumed_runs_commands_and_each_card_it_ran_on(tmp_path):
     fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700]])
-    with open(tmp_path / "a" / "command.txt", "a") as f:  # the line RunLog.keep_until appends
-        f.write("# resumed from frame 500: python train.py --resume a\n")
+    path = tmp_path / "a" / "config.json"
+    saved = json.loads(path.read_text())
+    path.write_text(json.dumps({**saved, "device": "GPU: NVIDIA H200"}))  # started on another machine
+    cfg = Config.for_task("cartpole_swingup", algo="laifo", num_train_frames=1000)
+    log = RunLog(str(tmp_path / "a"), cfg, [{"seed": 0}], "python train.py --resume a", resume=True)
+    log.keep_until(500)  # what train.py's --resume does here
+    log.close()
+    resumes = json.loads(path.read_text())["resumes"]
+    assert [(r["frame"], r["device"]) for r in resumes] == [(500, device_description())]
     body = report.build(str(tmp_path))
     assert "- `a`: `python train.py ...`; `# resumed from frame 500: python train.py --resume a`\n" in body
+    assert f"| GPU: NVIDIA H200 + {device_description()} |" in body
 
 
 def test_report_normalises_by_the_shipped_experts_measured_return(tmp_path):
