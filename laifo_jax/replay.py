@@ -209,10 +209,15 @@ def add_env_step(buf: ReplayBuffer, action, env_state) -> ReplayBuffer:
                env_state.data.qpos if keeps_qpos else None)
 
 
+def _ages(buf: ReplayBuffer) -> jax.Array:
+    """[W, T] how many writes ago each slot was written (0 = newest; >= filled: never)."""
+    t = buf.slots_per_world
+    return (buf.pos[:, None] - 1 - jnp.arange(t)[None, :]) % t
+
+
 def written_mask(buf: ReplayBuffer) -> jax.Array:
     """[W, T] bool: the slot holds a written frame (not yet written slots are zeros)."""
-    age = (buf.pos[:, None] - 1 - jnp.arange(buf.slots_per_world)[None, :]) % buf.slots_per_world
-    return age < buf.filled[:, None]
+    return _ages(buf) < buf.filled[:, None]
 
 
 def _stack_offsets(first, w, j, frame_stack: int, t: int):
@@ -230,7 +235,7 @@ def valid_mask(buf: ReplayBuffer) -> jax.Array:
     w = jnp.arange(buf.num_worlds)[:, None]
     i = jnp.arange(t)[None, :]
     filled = buf.filled[:, None]
-    age = (buf.pos[:, None] - 1 - i) % t  # 0 = newest slot
+    age = _ages(buf)
     ok = (age < filled) & (age >= n)
     for k in range(1, n + 1):
         ok &= ~buf.first[w, (i + k) % t]
