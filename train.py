@@ -136,7 +136,10 @@ def main(argv=None):
     if args.resume is not None:
         config, lane_info, saved_expert, options = _resumed_run(args, parser)
         algo, observation = config.algo, config.observation
-        args.env, args.expert, args.out_dir = config.task_name, saved_expert, args.resume
+        args.env, args.out_dir = config.task_name, args.resume
+        # A run on the default expert file renders it again from the shipped expert where it is
+        # missing (a run carried to a fresh machine); a file the user passed is never remade.
+        args.expert = None if saved_expert == loop.default_expert_path(config) else saved_expert
         args.algo = run_algo_name(algo, observation)
         scale = "resumed"
     else:

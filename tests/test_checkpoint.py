@@ -119,3 +119,27 @@ def test_a_checkpoint_of_another_state_is_refused_by_name(tmp_path):
     ocp.PyTreeCheckpointer().save(str(tmp_path / "numbered"), {"000000": np.ones(2)})  # as before 2026-12-20
     with pytest.raises(ValueError, match="numbers its arrays.*with the code version that wrote it"):
         checkpoint.restore(str(tmp_path / "numbered"), {"a": np.ones(2)})
+
+
+def test_a_run_on_the_default_expert_renders_it_again_where_it_resumes(tmp_path, monkeypatch):
+    """A run carried to a fresh machine finds no expert file there: on the default path it is
+    rendered again from the shipped expert; a file the user passed is never remade."""
+    monkeypatch.chdir(tmp_path)  # the default expert path is relative: experts/...
+    write = loop.RunLog.write
+
+    def stop_after_80(self, frame, *args, **kwargs):
+        write(self, frame, *args, **kwargs)
+        if frame == 80:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(loop.RunLog, "write", stop_after_80)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as stopped:
+        train.main(["--env", TASK, "--algo", "dacfo", "--out-dir", str(out), *TINY, "--checkpoint-every", "40"])
+    assert stopped.value.code == 128 + signal.SIGINT
+    monkeypatch.setattr(loop.RunLog, "write", write)
+    assert checkpoint.frames_saved(str(out))[-1] == 80
+    (rendered,) = (tmp_path / "experts").iterdir()
+    rendered.unlink()  # as on the next machine
+    train.main(["--resume", str(out)])
+    assert rendered.exists() and [r["frame"] for r in rows(out)] == ["0", "40", "80", "120"]
