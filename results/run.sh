@@ -5,8 +5,9 @@
 #   bash results/run.sh bc TASK [TASK ...]                # BC alone (1e4 steps, 3 seeds), detached
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
-#   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times (a call
-#                                                          # cut short by the device budget still returns the last)
+#   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times or until
+#                                                          # no train.py runs (a call cut short by the
+#                                                          # device budget still returns the last)
 #   bash results/run.sh ingest DIR                         # here: -> results/runs/NAME (+ expert runs to ship)
 #   bash results/run.sh carry RUN DIR N                    # RUN's newest checkpoint + small files, in
 #                                                          # 15-MiB parts: the next N not yet handed -> DIR
@@ -80,8 +81,11 @@ collect)
   [ -z "$best" ] || { (cd "$base/runs" && tar -czf "$out/policies.tar.gz.tmp" $best) && mv "$out/policies.tar.gz.tmp" "$out/policies.tar.gz"; }
   for f in "$base"/logs/*.log; do echo "== $f"; grep -v '^WARNING\|^I0000\|^W0000' "$f" | tail -n 6 || true; done ;;
 watch)
-  out=${2:?dir}; n=${3:?times}
-  for _ in $(seq "$n"); do sleep 55; bash "$0" collect "$out" > "$out/collect.txt" 2>&1; done
+  out=${2:?dir}; n=${3:?times}; mkdir -p "$out"
+  for _ in $(seq "$n"); do
+    sleep 55; bash "$0" collect "$out" > "$out/collect.txt" 2>&1
+    pgrep -f "train.py .*$base/runs/" > /dev/null || { echo "no train.py is running: watch stops (device time is not spent on nothing)"; break; }
+  done
   tail -n 60 "$out/collect.txt" ;;
 ingest)
   src=${2:?dir}; tmp=$(mktemp -d); tar -xzf "$src/runs.tar.gz" -C "$tmp"
