@@ -11,7 +11,8 @@ learning rates) are rows of their own, the setting column naming the values that
 among that task and algorithm's runs on any card. Writes
 `results/README.md` (final return mean +- std over lanes next to the paper's value,
 return normalised by the expert, frames and wall-clock to 75% of the expert return, card
-and date; each run's exact commands below the table) and `results/plots/TASK.png` (return
+and date; `results/gaps.md`, the hand-written account of gaps investigated, if there is one;
+each run's exact commands below the table) and `results/plots/TASK.png` (return
 vs frames and vs wall-clock, mean and min-max over lanes; BC, which trains offline, shows on
 the frames axis as a line at its last evaluation).
 """
@@ -263,6 +264,20 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
     return paths
 
 
+GAPS_FILE = "gaps.md"
+
+
+def gaps_section(root: str) -> list[str]:
+    """`root/gaps.md`, written by hand, as its own section: what was investigated where a row
+    is far from the paper. Prose only; the figures it quotes come from the runs' CSVs above."""
+    path = os.path.join(root, GAPS_FILE)
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        text = f.read().strip()
+    return ["## Gaps investigated", "", f"From `{GAPS_FILE}` (written by hand, not generated).", "", text, ""]
+
+
 def build(root: str) -> str:
     """Rebuild `root/README.md` and `root/plots/*.png` from the runs under `root`."""
     from laifo_jax.atomic import write_text_atomic
@@ -282,6 +297,7 @@ def build(root: str) -> str:
         "exists, else the paper's; expert rows: the paper's expert return). 75% columns: first evaluation at >= 75% of that return, averaged over "
         "the lanes that got there; wall-clock counts from the start of training, evaluations included.", "",
         table(lanes),
+        *gaps_section(root),
         "## Learning curves", "",
         *[f"![{os.path.basename(p)[:-4]}](plots/{os.path.basename(p)})" for p in plots], "",
         "## Runs", "",

@@ -171,3 +171,12 @@ def test_report_survives_a_row_cut_off_by_a_killed_run(tmp_path):
 def test_report_without_runs_says_what_it_expected(tmp_path):
     with pytest.raises(SystemExit, match="no runs under .*metrics.csv and config.json"):
         report.main([str(tmp_path)])
+
+
+def test_report_carries_the_hand_written_account_of_gaps(tmp_path):
+    fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700]])
+    assert "## Gaps investigated" not in report.build(str(tmp_path))
+    (tmp_path / "gaps.md").write_text("- **cartpole_swingup, laifo**: one seed.\n")
+    body = report.build(str(tmp_path))
+    assert "## Gaps investigated\n\nFrom `gaps.md` (written by hand, not generated).\n\n" \
+           "- **cartpole_swingup, laifo**: one seed.\n\n## Learning curves" in body
