@@ -4,6 +4,7 @@ and the resumed run renders again); a damaged newest checkpoint falls back to th
 before; a checkpoint of another run is refused by name; train.py --resume."""
 
 import csv
+import json
 import os
 import signal
 
@@ -141,5 +142,12 @@ def test_a_run_on_the_default_expert_renders_it_again_where_it_resumes(tmp_path,
     assert checkpoint.frames_saved(str(out))[-1] == 80
     (rendered,) = (tmp_path / "experts").iterdir()
     rendered.unlink()  # as on the next machine
+    config_path = out / "config.json"
+    saved = config_path.read_text()
+    config_path.write_text(saved.replace(json.dumps(str(rendered.relative_to(tmp_path))), '"mine/expert.npz"'))
+    with pytest.raises(SystemExit, match="expert data file 'mine/expert.npz' does not exist"):
+        train.main(["--resume", str(out)])  # as if started with --expert mine/expert.npz
+    assert not (tmp_path / "mine").exists()
+    config_path.write_text(saved)
     train.main(["--resume", str(out)])
     assert rendered.exists() and [r["frame"] for r in rows(out)] == ["0", "40", "80", "120"]
