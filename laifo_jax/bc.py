@@ -7,7 +7,8 @@ baseline the paper runs beside LAIfO: the DrQ-v2 encoder and the actor are train
 by Adam at `lr` (1e-4) on the negative log-likelihood of the expert action under
 N(mu(z), 0.1^2), for `Config.bc_steps` (1e4) gradient steps at batch `batch_size` (256), and
 the trained actor acts with its mean. The stacks are not augmented: PatchAIL's BC replaces its
-random shift by the identity (`Config.augment` does not apply to BC).
+random shift by the identity (`Config.augment` does not apply to BC). `Config.bc_augment`
+shifts them as the other algos do (pad `aug_pad`), an ablation: the paper does not say.
 
 BC reuses the agent's networks, optimiser step and expert buffer; only the loss is its own.
 It never touches the env while training, so `train` alternates jitted chunks of gradient
@@ -16,6 +17,7 @@ steps with the same evaluation as the other algorithms.
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Callable, Optional
 
@@ -25,6 +27,7 @@ import numpy as np
 
 from laifo_jax import agent as agent_lib
 from laifo_jax.agent import AgentState
+from laifo_jax.augment import random_shift
 from laifo_jax.distributions import normal_log_prob
 from laifo_jax.replay import ExpertBuffer, ExpertTransition, expert_sample
 
@@ -32,17 +35,17 @@ STD = 0.1  # PatchAIL's BC stddev_schedule: the fixed std of the cloned Gaussian
 METRICS = ["bc_loss", "action_mse"]  # what bc_step reports: the NLL it descends, and MSE of the mean action
 
 
-def bc_step(state: AgentState, batch: ExpertTransition, key: jax.Array):
+def bc_step(state: AgentState, batch: ExpertTransition, key: jax.Array, shift_pad: int = 0):
     """One Adam step of encoder + actor on the BC loss; the rest of the state (from
-    `agent.init`) is left as it is. `key` is unused (the loss has no noise and the stacks no
-    shifts) and kept so that every step is f(state, batch, key)."""
-    del key
+    `agent.init`) is left as it is. `key` draws the stacks' random shifts of up to `shift_pad`
+    pixels; with 0 (PatchAIL's BC) there are none and the key is unused (the loss has no noise)."""
     nets = state.networks
     if batch.action is None:
         raise ValueError("bc_step: behaviour cloning needs expert actions; load expert data with actions.")
+    obs = random_shift(key, batch.obs, shift_pad) if shift_pad else batch.obs
 
     def loss_fn(enc_params, actor_params):
-        mu = nets.actor.apply(actor_params, nets.encoder.apply(enc_params, batch.obs))
+        mu = nets.actor.apply(actor_params, nets.encoder.apply(enc_params, obs))
         nll = -jnp.mean(jnp.sum(normal_log_prob(batch.action, mu, STD), axis=-1))
         return nll, jnp.mean((mu - batch.action) ** 2)
 
@@ -71,7 +74,8 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
 
     # The lanes' steps run as the trainer's updates do (`lane_updates`): vmapped conv weights
     # are grouped convolutions, slow on the GPU.
-    lanes_step = over_lanes(bc_step, trainer.lane_updates)
+    shift_pad = config.aug_pad if config.bc_augment else 0
+    lanes_step = over_lanes(functools.partial(bc_step, shift_pad=shift_pad), trainer.lane_updates)
 
     def run_chunk(s, kk, data, n):
         def one(carry, _):

@@ -136,7 +136,8 @@ class Config:
     frame_stack: int = 3
     frame_size: int = 84
     camera: int = 0
-    augment: bool = True  # random shifts of agent and expert stacks in the updates (BC never shifts: laifo_jax/bc.py)
+    augment: bool = True  # random shifts of agent and expert stacks in the updates (BC: bc_augment)
+    bc_augment: bool = False  # algo="bc": random shifts of the expert stacks (PatchAIL's BC has none; an ablation)
     aug_pad: int = 4
 
     def __post_init__(self):
@@ -162,7 +163,7 @@ class Config:
                  "pass physics='warp', or physics='jax' only for state-based algos (expert, dac, dacfo)")
         if not isinstance(self.task_name, str) or not self.task_name:
             fail("task_name", "a non-empty str like 'walker_walk'", "pass task_name=...")
-        for name in ("task_reward", "augment", "explore_noise"):
+        for name in ("task_reward", "augment", "bc_augment", "explore_noise"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "a bool", f"pass {name}=True or {name}=False")
         positive_ints = {
@@ -204,6 +205,9 @@ class Config:
         if self.observation == "states" and (self.augment or self.frame_stack != 1):
             fail("observation", "'pixels' when augment=True or frame_stack > 1 (shifts and stacks are "
                  "for frames)", "pass augment=False and frame_stack=1 with observation='states'")
+        if self.bc_augment and self.algo != "bc":
+            fail("bc_augment", "False unless algo='bc' (the other algos shift by `augment`)",
+                 "pass bc_augment=False, or augment=True/False for the other algos")
         if self.augment and self.aug_pad < 1:
             fail("aug_pad", "an int >= 1 when augment=True", "pass aug_pad=4 or augment=False")
 

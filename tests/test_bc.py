@@ -11,6 +11,7 @@ import pytest
 import train
 from laifo_jax import agent as agent_lib
 from laifo_jax import bc, loop
+from laifo_jax.augment import random_shift
 from laifo_jax.config import Config
 from laifo_jax.replay import ExpertTransition
 from tests.test_train import TASK, TINY, expert_file  # noqa: F401  (fixture)
@@ -61,6 +62,27 @@ def test_bc_step_has_no_noise_and_no_shifts():
     b, _ = bc.bc_step(state, batch, jax.random.key(2))
     for x, y in zip(jax.tree_util.tree_leaves((a.encoder, a.actor)), jax.tree_util.tree_leaves((b.encoder, b.actor))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_bc_step_with_shifts_clones_the_key_s_shifted_stacks():
+    # Config.bc_augment (an ablation): the step is the unshifted step on the stacks shifted by
+    # the key's offsets, so two keys give two different steps.
+    _, state = tiny_state()
+    batch = fixed_batch()
+    key = jax.random.key(1)
+    shifted, m = bc.bc_step(state, batch, key, shift_pad=4)
+    by_hand, m_hand = bc.bc_step(state, batch._replace(obs=random_shift(key, batch.obs, 4)), key)
+    for x, y in zip(jax.tree_util.tree_leaves((shifted, m)), jax.tree_util.tree_leaves((by_hand, m_hand))):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    other, _ = bc.bc_step(state, batch, jax.random.key(2), shift_pad=4)
+    assert any(not np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree_util.tree_leaves(other.actor), jax.tree_util.tree_leaves(shifted.actor)))
+
+
+def test_bc_augment_is_refused_outside_bc():
+    with pytest.raises(ValueError, match="bc_augment.*algo='bc'"):
+        Config(algo="laifo", bc_augment=True)
+    assert Config(algo="bc", bc_augment=True).bc_augment
 
 
 def test_bc_lanes_mapped_match_lanes_vmapped():
