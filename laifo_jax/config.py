@@ -208,8 +208,9 @@ class Config:
         if self.bc_augment and self.algo != "bc":
             fail("bc_augment", "False unless algo='bc' (the other algos shift by `augment`)",
                  "pass bc_augment=False, or augment=True/False for the other algos")
-        if self.augment and self.aug_pad < 1:
-            fail("aug_pad", "an int >= 1 when augment=True", "pass aug_pad=4 or augment=False")
+        if (self.augment or self.bc_augment) and self.aug_pad < 1:
+            fail("aug_pad", "an int >= 1 when augment=True or bc_augment=True",
+                 "pass aug_pad=4, or augment=False and bc_augment=False")
 
     @classmethod
     def for_task(cls, task_name: str, **overrides) -> "Config":

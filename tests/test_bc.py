@@ -83,6 +83,8 @@ def test_bc_augment_is_refused_outside_bc():
     with pytest.raises(ValueError, match="bc_augment.*algo='bc'"):
         Config(algo="laifo", bc_augment=True)
     assert Config(algo="bc", bc_augment=True).bc_augment
+    with pytest.raises(ValueError, match="aug_pad"):  # shifts of 0 pixels would silently be none
+        Config(algo="bc", bc_augment=True, augment=False, aug_pad=0)
 
 
 def test_bc_lanes_mapped_match_lanes_vmapped():
