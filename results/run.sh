@@ -2,7 +2,7 @@
 # The paper's protocol for one task, detached, for machines that are lent by the hour:
 #   bash results/run.sh start TASK [SEEDS] [REPLAY_SLOTS]   # LAIfO, then LAIL and BC once the expert videos exist
 #   bash results/run.sh experts TASK [TASK ...] [-- OPTIONS] # state-based experts beside them, detached
-#   bash results/run.sh bc TASK [TASK ...]                # BC alone (1e4 steps, 3 seeds), detached
+#   bash results/run.sh bc TASK [TASK ...] [-- OPTIONS]    # BC alone (1e4 steps, 3 seeds), detached
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
 #   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times or until
@@ -39,6 +39,10 @@ one() {  # TASK ALGO MEM_FRACTION STARTED [train.py options]
   XLA_PYTHON_CLIENT_MEM_FRACTION=$mem python train.py --env "$task" --algo "$algo" "$@" --device gpu \
     --video-every 0 --out-dir "$base/runs/${task}_${algo}_gpu_$started" > "$base/logs/${task}_${algo}.log" 2>&1
 }
+# The arguments TASK ... [-- OPTIONS] as tasks=(TASK ...) and options="OPTIONS" (train.py's, for every task).
+tasks_and_options() {
+  tasks=(); while [ $# -gt 0 ] && [ "$1" != "--" ]; do tasks+=("$1"); shift; done; shift $(( $# > 0 )); options="$*"
+}
 # One detached run of ALGO per task, all started in the same minute.
 detach_each() {  # ALGO MEM_FRACTION "train.py options" TASK...
   local algo=$1 mem=$2 options=$3 started; shift 3
@@ -67,11 +71,12 @@ pipeline)
 one)  # internal: detach_each's runs
   shift; one "$@" ;;
 experts)  # TASK ... [-- more train.py options, for every task]
-  shift; tasks=(); while [ $# -gt 0 ] && [ "$1" != "--" ]; do tasks+=("$1"); shift; done; shift $(( $# > 0 ))
+  tasks_and_options "${@:2}"
   detach_each expert 0.04 "--hidden-dim 256 --batch-size 1024 --num-worlds 16 --sweep lr=1e-4,3e-4 --frames 1000000
-    --eval-every-frames 20000 --num-eval-episodes 20 $*" "${tasks[@]}" ;;
-bc)  # each renders its task's expert videos first where they are missing
-  detach_each bc 0.1 "--num-seeds 3" "${@:2}" ;;
+    --eval-every-frames 20000 --num-eval-episodes 20 $options" "${tasks[@]}" ;;
+bc)  # TASK ... [-- more train.py options]; each renders its task's expert videos first where they are missing
+  tasks_and_options "${@:2}"
+  detach_each bc 0.1 "--num-seeds 3 $options" "${tasks[@]}" ;;
 collect)
   out=${2:?dir}; mkdir -p "$out"
   # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one

@@ -5,6 +5,7 @@ newest checkpoint and small files in parts, a few per call; `bring` joins them h
 import filecmp
 import os
 import subprocess
+import time
 
 RUN_SH = os.path.join(os.path.dirname(__file__), "..", "results", "run.sh")
 
@@ -69,3 +70,27 @@ def test_watch_stops_once_no_run_is_left(tmp_path):
     (tmp_path / "logs").mkdir()
     out = sh(f"bash {RUN_SH} watch {tmp_path}/out 5", tmp_path)
     assert "no train.py is running: watch stops" in out and (tmp_path / "out" / "runs.tar.gz").exists()
+
+
+def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
+    """`bc TASK ... -- OPTIONS` (an ablation such as --bc-augment) and `experts` start one
+    detached train.py per task with the options; a `python` on PATH stands in for train.py."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    shim = bin_dir / "python"
+    shim.write_text('#!/bin/bash\necho "$@" > "$LAIFO_RUNS/args_$3_$5"\n')  # train.py --env TASK --algo ALGO
+    shim.chmod(0o755)
+    path = f"PATH={bin_dir}:$PATH"
+    sh(f"{path} bash {RUN_SH} bc cup_catch walker_walk -- --bc-augment --replay-capacity 100000", tmp_path)
+    sh(f"{path} bash {RUN_SH} experts hopper_stand -- --frames 2000", tmp_path)
+    sh(f"{path} bash {RUN_SH} bc cartpole_swingup", tmp_path)
+    want = {"args_cup_catch_bc": "--num-seeds 3 --bc-augment --replay-capacity 100000",
+            "args_walker_walk_bc": "--num-seeds 3 --bc-augment --replay-capacity 100000",
+            "args_hopper_stand_expert": "--num-eval-episodes 20 --frames 2000",
+            "args_cartpole_swingup_bc": "--num-seeds 3 --device gpu"}
+    for _ in range(100):  # the runs are detached
+        if all((tmp_path / name).exists() for name in want):
+            break
+        time.sleep(0.1)
+    for name, options in want.items():
+        assert options in (tmp_path / name).read_text(), (name, (tmp_path / name).read_text())
