@@ -1,6 +1,7 @@
 """results/run.sh carries a run from one lent machine to the next: `carry` hands out its
 newest checkpoint and small files in parts, a few per call; `bring` joins them here;
-`send` splits the run again and each part's `place.sh` rebuilds it, byte for byte."""
+`send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
+stops once no run is left, and `bc`/`experts` hand the options after `--` to every run."""
 
 import filecmp
 import os
