@@ -114,22 +114,23 @@ def main(argv=None):
     # a table of processes side by side is a section of its own: it leaves the one-process figures standing
     side_by_side = ", processes side by side" if max(args.processes) > 1 else ""
     heading = f"## training loop, lane updates by {args.lane_updates}{side_by_side}: {device}"
+    preamble = [
+        f"{common.today()}, {device}; `{common.command('training.py', argv)}`. {args.task}, the whole "
+        "loop on the device (act, physics, 84x84 render, replay write, one fused update per 2 frames "
+        "per lane at batch 256), timed over one chunk of seed_frames frames after a compiling chunk. "
+        "Expert frames are random (throughput only). 1M-frame minutes = 1M / frames/s + 100 evaluations. "
+        "processes: copies of the configuration side by side on the card, timed together; frames/s per lane "
+        "is the mean over them, total their sum, peak GB the largest one's.",
+        "",
+        "| lanes | devices | processes | lane updates | worlds/lane | replay slots/lane | frames/s per lane | "
+        "frames/s total | updates/s per lane | one eval (s) | 1M frames (min) | peak GB (device 0) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     rows = []
     configs = [(k, d, w, n) for k in args.lanes for d in args.devices if k % d == 0 for w in args.worlds
                for n in args.processes]
     for k, d, w, n in configs:
         rows.append(measure_row(args, k, d, w, n))
-        body = "\n".join([
-            f"{common.today()}, {device}; `{common.command('training.py', argv)}`. {args.task}, the whole "
-            "loop on the device (act, physics, 84x84 render, replay write, one fused update per 2 frames "
-            "per lane at batch 256), timed over one chunk of seed_frames frames after a compiling chunk. "
-            "Expert frames are random (throughput only). 1M-frame minutes = 1M / frames/s + 100 evaluations. "
-            "processes: copies of the configuration side by side on the card, timed together; frames/s per lane "
-            "is the mean over them, total their sum, peak GB the largest one's.",
-            "",
-            "| lanes | devices | processes | lane updates | worlds/lane | replay slots/lane | frames/s per lane | "
-            "frames/s total | updates/s per lane | one eval (s) | 1M frames (min) | peak GB (device 0) |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|", *rows, ""])
+        body = "\n".join([*preamble, *rows, ""])
         if not args.tiny:  # after every row: a run cut short (a lent machine taken back) keeps the rows it measured
             common.write_section(common.BENCHMARKS_MD, heading, body)
     print(body)
