@@ -136,6 +136,28 @@ def main(argv=None):
     print(body)
 
 
+def run_together(cmd: list[str], n: int) -> list[tuple[tuple[str, str], int]]:
+    """Run n copies of cmd at once; ((stdout, stderr), exit code) of each.
+
+    If one copy fails, the others are stopped at once rather than left waiting at the barrier for it.
+    """
+    with tempfile.TemporaryDirectory() as logs:
+        files = [(open(f"{logs}/{i}.out", "w+"), open(f"{logs}/{i}.err", "w+")) for i in range(n)]
+        procs = [subprocess.Popen(cmd, stdout=out, stderr=err, text=True) for out, err in files]
+        while any(proc.poll() is None for proc in procs):
+            if any(proc.poll() for proc in procs):
+                for proc in procs:
+                    if proc.poll() is None:
+                        proc.kill()
+            time.sleep(1.0)
+        outs = []
+        for (out, err), proc in zip(files, procs):
+            out.seek(0), err.seek(0)
+            outs.append(((out.read(), err.read()), proc.wait()))
+            out.close(), err.close()
+    return outs
+
+
 def measure_row(args, k: int, d: int, w: int, n: int) -> str:
     """One table row: n processes of K lanes on D devices with W worlds per lane, started together."""
     with tempfile.TemporaryDirectory() as barrier:
@@ -143,8 +165,7 @@ def measure_row(args, k: int, d: int, w: int, n: int) -> str:
                "--lane-updates", args.lane_updates, "--processes", str(n), "--barrier", barrier]
         cmd += ["--capacity", str(args.capacity)] if args.capacity else []
         cmd += ["--tiny"] if args.tiny else []
-        procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(n)]
-        outs = [(proc.communicate(), proc.returncode) for proc in procs]
+        outs = run_together(cmd, n)
     results = []
     for (stdout, stderr), code in outs:
         lines = [l for l in stdout.splitlines() if l.startswith("RESULT ")]
