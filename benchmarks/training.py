@@ -152,9 +152,10 @@ def run_together(cmd: list[str], n: int) -> list[tuple[tuple[str, str], int]]:
             time.sleep(1.0)
         outs = []
         for (out, err), proc in zip(files, procs):
-            out.seek(0), err.seek(0)
-            outs.append(((out.read(), err.read()), proc.wait()))
-            out.close(), err.close()
+            with out, err:
+                out.seek(0)
+                err.seek(0)
+                outs.append(((out.read(), err.read()), proc.wait()))
     return outs
 
 
