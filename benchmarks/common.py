@@ -1,6 +1,7 @@
 """Shared by the benchmark scripts: import path, device name, BENCHMARKS.md sections."""
 
 import datetime
+import json
 import os
 import pathlib
 import sys
@@ -50,6 +51,12 @@ def peak_memory_gb():
     stats = jax.devices()[0].memory_stats() or {}
     peak = stats.get("peak_bytes_in_use")
     return None if peak is None else peak / 1e9
+
+
+def read_result(stdout: str):
+    """The last `RESULT {json}` line a benchmark's child process printed, as a dict; None if none."""
+    lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
+    return json.loads(lines[-1][len("RESULT "):]) if lines else None
 
 
 def write_section(path: pathlib.Path, heading: str, body: str) -> None:

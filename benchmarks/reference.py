@@ -220,11 +220,11 @@ def _side(args, side: str, **env) -> dict:
     cmd = [sys.executable, __file__, "--reference-dir", args.reference_dir, "--calls", str(args.calls),
            "--env-frames", str(args.env_frames), "--loop-frames", str(args.loop_frames), "--side", side]
     done = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, **env})
-    lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
-    if done.returncode or not lines:
+    result = common.read_result(done.stdout)
+    if done.returncode or result is None:
         raise SystemExit(f"reference.py: the {side} side failed (exit {done.returncode}):\n"
                          f"{done.stdout[-2000:]}\n{done.stderr[-4000:]}")
-    return json.loads(lines[-1][len("RESULT "):])
+    return result
 
 
 def main(argv=None):

@@ -169,11 +169,11 @@ def measure_row(args, k: int, d: int, w: int, n: int) -> str:
         outs = run_together(cmd, n)
     results = []
     for (stdout, stderr), code in outs:
-        lines = [l for l in stdout.splitlines() if l.startswith("RESULT ")]
-        if code or not lines:
+        result = common.read_result(stdout)
+        if code or result is None:
             print(stdout[-3000:], stderr[-3000:], file=sys.stderr)
         else:
-            results.append(json.loads(lines[-1][len("RESULT "):]))
+            results.append(result)
     if len(results) < n:
         codes = ", ".join(str(code) for _, code in outs)
         return f"| {k} | {d} | {n} | {args.lane_updates} | {w} | failed (exits {codes}) | | | | | | |"
