@@ -53,10 +53,18 @@ def peak_memory_gb():
     return None if peak is None else peak / 1e9
 
 
+_RESULT = "RESULT "  # how a benchmark's child process hands its figures to the parent, one line of JSON
+
+
+def print_result(result: dict) -> None:
+    """In a benchmark's child process: print its figures as the line `read_result` finds."""
+    print(_RESULT + json.dumps(result), flush=True)
+
+
 def read_result(stdout: str):
     """The last `RESULT {json}` line a benchmark's child process printed, as a dict; None if none."""
-    lines = [line for line in stdout.splitlines() if line.startswith("RESULT ")]
-    return json.loads(lines[-1][len("RESULT "):]) if lines else None
+    lines = [line for line in stdout.splitlines() if line.startswith(_RESULT)]
+    return json.loads(lines[-1][len(_RESULT):]) if lines else None
 
 
 def write_section(path: pathlib.Path, heading: str, body: str) -> None:

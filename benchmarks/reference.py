@@ -28,7 +28,6 @@ are put in sys.modules so that the agent module imports.
 """
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -267,7 +266,7 @@ def main(argv=None):
             out.update(env_ms=our_env_frame_ms(args.env_frames) if args.env_frames else None)
             if args.loop_frames:
                 out.update(loop_fps=our_loop_fps())
-        print("RESULT " + json.dumps(out), flush=True)
+        common.print_result(out)
         return
     sides = {}
     for side in ("reference", "ours"):

@@ -21,7 +21,6 @@ over the P) and their sum.
 """
 
 import argparse
-import json
 import os
 import pathlib
 import subprocess
@@ -107,8 +106,7 @@ def main(argv=None):
         k, d, w = args.one
         cap = args.capacity or min(1_000_000, 1_600_000 * d // k)
         parties = args.processes[0]  # in a child: how many copies, itself included, run side by side
-        print("RESULT " + json.dumps(one(args.task, k, w, cap, args.tiny, d, args.lane_updates, args.barrier, parties)),
-              flush=True)
+        common.print_result(one(args.task, k, w, cap, args.tiny, d, args.lane_updates, args.barrier, parties))
         return
     device = common.device_name()
     # a table of processes side by side is a section of its own: it leaves the one-process figures standing
