@@ -10,8 +10,9 @@ from several runs; lanes that differ in a hyperparameter (a sweep's values, two 
 learning rates) are rows of their own, the setting column naming the values that differ
 among that task and algorithm's runs on any card. Writes
 `results/README.md` (final return mean +- std over lanes next to the paper's value,
-return normalised by the expert, frames and wall-clock to 75% of the expert return, card
-and date; `results/gaps.md`, the hand-written account of gaps investigated, if there is one;
+return normalised by the expert, frames and wall-clock to 75% of the expert return, card,
+date, and the values the row ran with that differ from the paper's protocol for its task;
+`results/gaps.md`, the hand-written account of gaps investigated, if there is one;
 each run's exact commands below the table) and `results/plots/TASK.png` (return
 vs frames and vs wall-clock, mean and min-max over lanes; BC, which trains offline, shows on
 the frames axis as a line at its last evaluation).
@@ -40,6 +41,14 @@ _NOT_SETTINGS = frozenset({"seed", "num_train_frames", "bc_steps", "eval_every_f
 # A field an older run's config lacks was added since, with the behaviour before it as its default
 # (physics "warp", conv_dtype "float32"): such a run is read as having the default.
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config) if f.default is not dataclasses.MISSING}
+# Fields left out of a row's departures from the paper: what the algo and card columns already say
+# (observation, task reward, gradient penalty; the physics engine, MuJoCo C in the paper, MJX here
+# either way), the run's identity, and _NOT_SETTINGS.
+_NOT_DEPARTURES = _NOT_SETTINGS | {"task_name", "algo", "observation", "task_reward", "grad_penalty", "physics"}
+# BC learns offline from the expert's (stack, action) pairs (laifo_jax/bc.py): only these shape
+# what it learns; its replay, worlds and RL schedule are never read by its updates.
+_READ_BY_BC = frozenset({"feature_dim", "hidden_dim", "conv_dtype", "lr", "batch_size", "bc_augment", "aug_pad",
+                         "frame_stack", "frame_size", "camera", "num_expert_episodes", "episode_steps"})
 
 
 @dataclasses.dataclass
@@ -159,6 +168,26 @@ def grouped(lanes: list[Lane], key, split=lambda lane: ()) -> dict[tuple, list[L
     return dict(out)
 
 
+def departures(group: list[Lane]) -> str:
+    """The values a row's lanes all ran with that the paper's protocol for the task does not
+    (`Config.for_task`/`for_states`: REFERENCE.md's values), as "hidden_dim 256 (paper 1024)";
+    "-" where there are none. Experts: "n/a", the paper gives no protocol for them beyond the
+    reference's own trainer (results/experts.md)."""
+    if group[0].algo == "expert":
+        return "n/a"
+    first = group[0].hparams
+    make = Config.for_states if first["observation"] == "states" else Config.for_task
+    try:
+        paper = dataclasses.asdict(make(group[0].task, **{f: first[f] for f in ("algo", "task_reward", "grad_penalty", "physics")}))
+    except ValueError:  # a task the paper does not have
+        return "-"
+    fields = _READ_BY_BC if group[0].algo == "bc" else set(paper) - _NOT_DEPARTURES
+    out = [f"{f} {_value(first[f])} (paper {_value(paper[f])})" for f in sorted(fields)
+           if len({json.dumps(lane.hparams.get(f)) for lane in group}) == 1
+           and first.get(f) != paper[f]]
+    return ", ".join(out) or "-"
+
+
 def _fmt(x: float) -> str:
     return f"{x:.0f}" if abs(x) >= 100 else f"{x:.1f}"
 
@@ -168,8 +197,8 @@ def table(lanes: list[Lane]) -> str:
     groups = grouped(lanes, lambda lane: (lane.task, lane.algo), lambda lane: (lane.device,))
     order = {t: i for i, t in enumerate(EXPERT_RETURNS)}
     lines = ["| task | algo | setting | lanes | frames | final return | paper | paper table | vs paper (paper stds) | "
-             "normalised | to 75% of expert: frames | wall-clock (min) | card | date |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "normalised | to 75% of expert: frames | wall-clock (min) | card | date | not as in the paper |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for (task, algo, device, setting), group in sorted(groups.items(),
                                                        key=lambda kv: (order.get(kv[0][0], 99), kv[0])):
         final = np.array([lane.returns[-1] for lane in group])
@@ -197,7 +226,7 @@ def table(lanes: list[Lane]) -> str:
         dates = ", ".join(sorted({lane.started for lane in group if lane.started}))
         lines.append(f"| {task} | {algo} | {setting or '-'} | {len(group)} | {frames} | {_fmt(final.mean())} +- {_fmt(final.std())} | "
                      f"{paper_s} | {TABLE_OF.get(base, '-') if paper else '-'} | {gap} | {norm} | {f75} | {t75} | "
-                     f"{device} | {dates} |")
+                     f"{device} | {dates} | {departures(group)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -292,7 +321,7 @@ def build(root: str) -> str:
         "# Results", "",
         "Generated by `python -m laifo_jax.report " + root + "` from the runs below; do not edit by hand.",
         "Final return: the last evaluation (the run's evaluation episodes, 10 in the paper's protocol, mean action) of each lane, mean +- std over lanes; lanes run on different cards are rows of their own, and so are lanes that differ in a hyperparameter (setting: the values that differ, a sweep's or two runs'; the commands are below).",
-        "vs paper: (our final mean - the paper's mean) / the paper's std over its 6 seeds; within +-1 is within one paper std. A run cut short is compared at the frames it reached; lanes that stopped at different frames show the range, each at its own last evaluation.",
+        "vs paper: (our final mean - the paper's mean) / the paper's std over its 6 seeds; within +-1 is within one paper std; read it with the last column, the values a row ran with that differ from the paper's protocol for its task (REFERENCE.md; smaller networks for the CPU's state-based runs, fewer worlds' replay on a GPU). A run cut short is compared at the frames it reached; lanes that stopped at different frames show the range, each at its own last evaluation.",
         "Normalised: final mean / the expert's return (our shipped expert's measured return where one "
         "exists, else the paper's; expert rows: the paper's expert return). 75% columns: first evaluation at >= 75% of that return, averaged over "
         "the lanes that got there; wall-clock counts from the start of training, evaluations included.", "",

@@ -154,6 +154,18 @@ def test_report_reads_a_field_an_older_config_lacks_as_its_default(tmp_path):
     assert "| 2 | 500 of 1,000 (cut short) | 200 +- 100 |" in rows["physics=warp"]
 
 
+def test_report_names_what_a_row_ran_unlike_the_paper(tmp_path):
+    states = dict(observation="states", augment=False, frame_stack=1)
+    fake_run(tmp_path, "small", "walker_walk", "lail", [[0, 300]], hidden_dim=256, num_worlds=2, **states)
+    fake_run(tmp_path, "paper", "walker_walk", "laifo", [[0, 300]])  # walker: n_step 1, batch 512, as in the paper
+    fake_run(tmp_path, "bc", "walker_walk", "bc", [[0, 300]], replay_capacity=1000, lr=3e-4)  # BC reads no replay
+    fake_run(tmp_path, "expert", "walker_walk", "rl", [[0, 300]], hidden_dim=256, **states)
+    last = {line.split("|")[2].strip(): line.split("|")[-2].strip() for line in report.build(str(tmp_path)).splitlines()
+            if line.startswith("| walker_walk |")}
+    assert last == {"dac": "hidden_dim 256 (paper 1024), num_worlds 2 (paper 1)", "laifo": "-",
+                    "bc": "lr 0.0003 (paper 0.0001)", "expert": "n/a"}
+
+
 def test_report_counts_bc_in_gradient_steps(tmp_path):
     fake_run(tmp_path, "bc", "cup_catch", "bc", [[0, 500, 900]], bc_steps=1000)  # evaluated at steps 0, 500, 1000
     row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | bc |"))
