@@ -43,3 +43,7 @@ RESULTS = {
 TABLE_OF = {"bc": "table_V-IfO", "laifo": "table_V-IfO", "patchail": "table_V-IfO", "lail": "table_V-IL",
             "dac": "table_IL-IfO", "dacfo": "table_IL-IfO", "dac_no_gp": "table_IL-IfO",
             "dacfo_no_gp": "table_IL-IfO"}
+
+# table_V-IfO's last column: wall-clock time to 75% of the expert's return, LAIfO / PatchAIL-W
+# (quadruped_walk and quadruped_run: "NA", no algorithm got there).
+WALLCLOCK_RATIO_LAIFO_PATCHAIL = _table(0.69, 0.67, 0.63, 0.61, 0.90, 0.15, 0.27, 0.22, 0.16, 0.16, None, None, 0.46)

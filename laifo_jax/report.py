@@ -31,7 +31,7 @@ from typing import Optional
 import numpy as np
 
 from laifo_jax.config import Config, run_algo_name
-from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF
+from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF, WALLCLOCK_RATIO_LAIFO_PATCHAIL
 
 _THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's return
 # Config fields that do not change what a lane learns: its seed, its budget (the frames column
@@ -147,6 +147,14 @@ def _to_threshold(lanes: list[Lane], target: float):
     return out
 
 
+def _reached(lanes: list[Lane], target: float):
+    """(mean frames, mean seconds, count) over the lanes that reached `target`; None if none did."""
+    done = [h for h in _to_threshold(lanes, target) if h is not None]
+    if not done:
+        return None
+    return np.mean([h[0] for h in done]), np.mean([h[1] for h in done]), len(done)
+
+
 def _value(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
@@ -216,11 +224,10 @@ def table(lanes: list[Lane]) -> str:
         # an imitator against the expert it imitates; an expert against the paper's
         expert = EXPERT_RETURNS.get(task) if algo == "expert" else expert_return(task)
         norm = f"{final.mean() / expert:.2f}" if expert else "-"
-        hits = _to_threshold(group, _THRESHOLD * expert) if expert else []
-        done = [h for h in hits if h is not None]
-        if done:
-            f75 = f"{np.mean([h[0] for h in done]):,.0f} ({len(done)}/{len(group)} lanes)"
-            t75 = f"{np.mean([h[1] for h in done]) / 60:.1f}"
+        reached = _reached(group, _THRESHOLD * expert) if expert else None
+        if reached:
+            f75 = f"{reached[0]:,.0f} ({reached[2]}/{len(group)} lanes)"
+            t75 = f"{reached[1] / 60:.1f}"
         else:
             f75, t75 = ("not reached" if expert else "-"), "-"
         dates = ", ".join(sorted({lane.started for lane in group if lane.started}))
@@ -296,6 +303,39 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
 GAPS_FILE = "gaps.md"
 
 
+def wallclock_ratios(lanes: list[Lane]) -> list[str]:
+    """table_V-IfO's last column on our runs: LAIfO's wall-clock to 75% of the expert's return over
+    PatchAIL-W's, per task and card where both ran (each side averaged over its lanes that got
+    there, as in the table). Where only one got there, the other's time is more than its run's
+    length, and the ratio is given as a bound."""
+    groups = grouped(lanes, lambda lane: (lane.task, lane.algo), lambda lane: (lane.device,))
+    lines = ["## Wall-clock to 75% of the expert: LAIfO / PatchAIL-W", "",
+             "table_V-IfO's last column, measured on our runs of both on the same card.", "",
+             "| task | card | LAIfO: setting, lanes there, min | PatchAIL-W: setting, lanes there, min | ratio | paper |",
+             "|---|---|---|---|---|---|"]
+    pairs = [(k, group, o[3], other) for k, group in sorted(groups.items()) if k[1] == "laifo"
+             for o, other in sorted(groups.items()) if o[:3] == (k[0], "patchail", k[2])]
+    for (task, _, device, setting), laifo, patchail_setting, patchail in pairs:
+        expert = expert_return(task)
+        mine, theirs = (_reached(g, _THRESHOLD * expert) if expert else None for g in (laifo, patchail))
+        cells = [f"{label or '-'}, {r[2] if r else 0}/{len(g)}, " + (f"{r[1] / 60:.1f}" if r else "not reached")
+                 for r, g, label in ((mine, laifo, setting), (theirs, patchail, patchail_setting))]
+        # a side that never got there took longer than its run: the ratio is bounded by that length
+        if mine and theirs:
+            ratio = f"{mine[1] / theirs[1]:.2f}"
+        elif mine:
+            ratio = f"< {mine[1] / max(lane.elapsed_s[-1] for lane in patchail):.2f}"
+        elif theirs:
+            ratio = f"> {max(lane.elapsed_s[-1] for lane in laifo) / theirs[1]:.2f}"
+        else:
+            ratio = "-"
+        paper = WALLCLOCK_RATIO_LAIFO_PATCHAIL.get(task)
+        lines.append(f"| {task} | {device} | {cells[0]} | {cells[1]} | {ratio} | {'NA' if paper is None else paper} |")
+    if not pairs:
+        lines.append("| no task has runs of both on one card yet | | | | | |")
+    return lines + [""]
+
+
 def gaps_section(root: str) -> list[str]:
     """`root/gaps.md`, written by hand, as its own section: what was investigated where a row
     is far from the paper. Prose only; the figures it quotes come from the runs' CSVs above."""
@@ -326,6 +366,7 @@ def build(root: str) -> str:
         "exists, else the paper's; expert rows: the paper's expert return). 75% columns: first evaluation at >= 75% of that return, averaged over "
         "the lanes that got there; wall-clock counts from the start of training, evaluations included.", "",
         table(lanes),
+        *wallclock_ratios(lanes),
         *gaps_section(root),
         "## Learning curves", "",
         *[f"![{os.path.basename(p)[:-4]}](plots/{os.path.basename(p)})" for p in plots], "",

@@ -166,6 +166,23 @@ def test_report_names_what_a_row_ran_unlike_the_paper(tmp_path):
                     "bc": "lr 0.0003 (paper 0.0001)", "expert": "n/a"}
 
 
+def test_report_gives_the_wallclock_ratio_of_laifo_to_patchail(tmp_path, monkeypatch):
+    monkeypatch.setattr(experts, "SHIPPED_DIR", tmp_path / "no_experts")  # 75% of the paper's experts
+    # evaluations a minute apart: cup_catch (75% of 980 = 735) LAIfO at 1 min, PatchAIL-W at 2 and 4 min;
+    # walker_walk (720) LAIfO at 2 min, PatchAIL-W never in its 3 min; cheetah_run LAIfO alone
+    fake_run(tmp_path, "l", "cup_catch", "laifo", [[0, 800, 900]])
+    fake_run(tmp_path, "p", "cup_catch", "patchail", [[0, 100, 800, 900, 950], [0, 0, 0, 0, 900]])
+    fake_run(tmp_path, "lw", "walker_walk", "laifo", [[0, 100, 900]])
+    fake_run(tmp_path, "pw", "walker_walk", "patchail", [[0, 100, 200, 300]])
+    fake_run(tmp_path, "lc", "cheetah_run", "laifo", [[0, 800]])
+    body = report.build(str(tmp_path))
+    section = body[body.index("## Wall-clock to 75%"):body.index("## Learning curves")]
+    rows = {line.split("|")[1].strip(): line for line in section.splitlines() if line.startswith("| ")}
+    assert "| -, 1/1, 1.0 | -, 2/2, 3.0 | 0.33 | 0.69 |" in rows["cup_catch"]
+    assert "| -, 1/1, 2.0 | -, 0/1, not reached | < 0.67 | 0.15 |" in rows["walker_walk"]
+    assert "cheetah_run" not in rows
+
+
 def test_report_counts_bc_in_gradient_steps(tmp_path):
     fake_run(tmp_path, "bc", "cup_catch", "bc", [[0, 500, 900]], bc_steps=1000)  # evaluated at steps 0, 500, 1000
     row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | bc |"))
