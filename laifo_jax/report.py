@@ -30,7 +30,7 @@ from typing import Optional
 
 import numpy as np
 
-from laifo_jax.config import Config, run_algo_name
+from laifo_jax.config import TASKS, Config, run_algo_name
 from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF, WALLCLOCK_RATIO_LAIFO_PATCHAIL
 
 _THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's return
@@ -138,18 +138,11 @@ def expert_return(task: str) -> Optional[float]:
     return EXPERT_RETURNS.get(task)
 
 
-def _to_threshold(lanes: list[Lane], target: float):
-    """Per lane: (frames, seconds) of the first evaluation at >= target, or None."""
-    out = []
-    for lane in lanes:
-        hit = np.nonzero(lane.returns >= target)[0]
-        out.append(None if not hit.size else (lane.frames[hit[0]], lane.elapsed_s[hit[0]]))
-    return out
-
-
 def _reached(lanes: list[Lane], target: float):
-    """(mean frames, mean seconds, count) over the lanes that reached `target`; None if none did."""
-    done = [h for h in _to_threshold(lanes, target) if h is not None]
+    """(mean frames, mean seconds, count) of the first evaluation at >= target, over the lanes
+    that got there; None if none did."""
+    firsts = [np.nonzero(lane.returns >= target)[0] for lane in lanes]
+    done = [(lane.frames[hit[0]], lane.elapsed_s[hit[0]]) for lane, hit in zip(lanes, firsts) if hit.size]
     if not done:
         return None
     return np.mean([h[0] for h in done]), np.mean([h[1] for h in done]), len(done)
@@ -183,16 +176,14 @@ def departures(group: list[Lane]) -> str:
     reference's own trainer (results/experts.md)."""
     if group[0].algo == "expert":
         return "n/a"
+    if group[0].task not in TASKS:  # a task the paper does not have
+        return "-"
+    # grouped() made a row of lanes that agree on every field: the first lane speaks for all
     first = group[0].hparams
     make = Config.for_states if first["observation"] == "states" else Config.for_task
-    try:
-        paper = dataclasses.asdict(make(group[0].task, **{f: first[f] for f in ("algo", "task_reward", "grad_penalty", "physics")}))
-    except ValueError:  # a task the paper does not have
-        return "-"
+    paper = dataclasses.asdict(make(group[0].task, **{f: first[f] for f in ("algo", "task_reward", "grad_penalty", "physics")}))
     fields = _READ_BY_BC if group[0].algo == "bc" else set(paper) - _NOT_DEPARTURES
-    out = [f"{f} {_value(first[f])} (paper {_value(paper[f])})" for f in sorted(fields)
-           if len({json.dumps(lane.hparams.get(f)) for lane in group}) == 1
-           and first[f] != paper[f]]
+    out = [f"{f} {_value(first[f])} (paper {_value(paper[f])})" for f in sorted(fields) if first[f] != paper[f]]
     return ", ".join(out) or "-"
 
 
@@ -200,9 +191,13 @@ def _fmt(x: float) -> str:
     return f"{x:.0f}" if abs(x) >= 100 else f"{x:.1f}"
 
 
-def table(lanes: list[Lane]) -> str:
-    # lanes of different cards are rows of their own: their wall-clocks differ
-    groups = grouped(lanes, lambda lane: (lane.task, lane.algo), lambda lane: (lane.device,))
+def row_groups(lanes: list[Lane]) -> dict[tuple, list[Lane]]:
+    """The table's rows, {(task, algo, card, setting): lanes}: lanes of different cards are rows
+    of their own, since their wall-clocks differ."""
+    return grouped(lanes, lambda lane: (lane.task, lane.algo), lambda lane: (lane.device,))
+
+
+def table(groups: dict[tuple, list[Lane]]) -> str:
     order = {t: i for i, t in enumerate(EXPERT_RETURNS)}
     lines = ["| task | algo | setting | lanes | frames | final return | paper | paper table | vs paper (paper stds) | "
              "normalised | to 75% of expert: frames | wall-clock (min) | card | date | not as in the paper |",
@@ -303,12 +298,11 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
 GAPS_FILE = "gaps.md"
 
 
-def wallclock_ratios(lanes: list[Lane]) -> list[str]:
+def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
     """table_V-IfO's last column on our runs: LAIfO's wall-clock to 75% of the expert's return over
     PatchAIL-W's, per task and card where both ran (each side averaged over its lanes that got
     there, as in the table). Where only one got there, the other's time is more than its run's
-    length, and the ratio is given as a bound."""
-    groups = grouped(lanes, lambda lane: (lane.task, lane.algo), lambda lane: (lane.device,))
+    length, and the ratio is given as a bound. `groups`: the table's rows."""
     lines = ["## Wall-clock to 75% of the expert: LAIfO / PatchAIL-W", "",
              "table_V-IfO's last column, measured on our runs of both on the same card.", "",
              "| task | card | LAIfO: setting, lanes there, min | PatchAIL-W: setting, lanes there, min | ratio | paper |",
@@ -357,6 +351,7 @@ def build(root: str) -> str:
                                 "config.json, as train.py writes them.")
     lanes = [lane for run in runs for lane in read_run(run)]
     plots = plot(lanes, os.path.join(root, "plots"))
+    table_rows = row_groups(lanes)
     body = "\n".join([
         "# Results", "",
         "Generated by `python -m laifo_jax.report " + root + "` from the runs below; do not edit by hand.",
@@ -365,8 +360,8 @@ def build(root: str) -> str:
         "Normalised: final mean / the expert's return (our shipped expert's measured return where one "
         "exists, else the paper's; expert rows: the paper's expert return). 75% columns: first evaluation at >= 75% of that return, averaged over "
         "the lanes that got there; wall-clock counts from the start of training, evaluations included.", "",
-        table(lanes),
-        *wallclock_ratios(lanes),
+        table(table_rows),
+        *wallclock_ratios(table_rows),
         *gaps_section(root),
         "## Learning curves", "",
         *[f"![{os.path.basename(p)[:-4]}](plots/{os.path.basename(p)})" for p in plots], "",
