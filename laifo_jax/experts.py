@@ -6,6 +6,7 @@ LAIfO update with an identity encoder and the task reward, `train.py --algo expe
     python train.py --env cheetah_run --algo expert --hidden-dim 256 --num-worlds 16
     python -m laifo_jax.experts ship runs/cheetah_run_expert_...   # best policy -> package
     python -m laifo_jax.experts table                             # -> results/experts.md
+    python -m laifo_jax.experts render cup_catch                  # expert videos, before the runs
 
 `ship` takes the run's best policy (by its training evaluations), measures its return
 over 100 mean-action episodes and stores it as `laifo_jax/expert_policies/TASK.npz`, with
@@ -17,7 +18,9 @@ again, in both, after a change to the envs (their weights, and so the caches ren
 from them, stay the same).
 When `train.py` needs expert videos that are not on disk, `ensure_expert_data` renders
 them from the shipped expert through the same envs and renderer as the agent, and caches
-them (atomically) where they were looked for.
+them (atomically) where they were looked for. `render` does the same ahead of time, for runs
+started side by side that should neither render the same file twice nor wait on each other
+(a wall-clock comparison).
 """
 
 from __future__ import annotations
@@ -263,8 +266,22 @@ def main(argv=None):
     c.add_argument("--episodes", type=int, default=100)
     t = sub.add_parser("table", help="write the shipped experts' table (results/experts.md)")
     t.add_argument("--out", default=_RESULTS_MD)
+    r = sub.add_parser("render", help="render the expert videos train.py reads by default "
+                                      "(experts/TASK_100x1000_84px.npz) where they are missing")
+    r.add_argument("tasks", nargs="+", metavar="TASK", choices=sorted(envs.TASKS))
     args = p.parse_args(argv)
-    if args.command == "ship":
+    if args.command == "render":
+        from laifo_jax.loop import default_expert_path
+
+        for task in args.tasks:
+            config = Config.for_task(task)
+            path = default_expert_path(config)
+            try:
+                if not ensure_expert_data(config, path):
+                    print(f"{path} is there already: kept as it is")
+            except ExpertDataNotFound as e:
+                raise SystemExit(f"experts render: {e}")
+    elif args.command == "ship":
         try:
             ship(args.run_dir, args.episodes, args.out, args.force)
         except (FileNotFoundError, FileExistsError, ValueError) as e:

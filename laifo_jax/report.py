@@ -304,7 +304,8 @@ def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
     there, as in the table). Where only one got there, the other's time is more than its run's
     length, and the ratio is given as a bound. `groups`: the table's rows."""
     lines = ["## Wall-clock to 75% of the expert: LAIfO / PatchAIL-W", "",
-             "table_V-IfO's last column, measured on our runs of both on the same card.", "",
+             "table_V-IfO's last column, measured on our runs of both on the same card "
+             "(`bash results/run.sh ratio TASK` starts the two together, once the expert videos are rendered).", "",
              "| task | card | LAIfO: setting, lanes there, min | PatchAIL-W: setting, lanes there, min | ratio | paper |",
              "|---|---|---|---|---|---|"]
     pairs = [(k, group, o[3], other) for k, group in sorted(groups.items()) if k[1] == "laifo"

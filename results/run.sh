@@ -3,6 +3,9 @@
 #   bash results/run.sh start TASK [SEEDS] [REPLAY_SLOTS]   # LAIfO, then LAIL and BC once the expert videos exist
 #   bash results/run.sh experts TASK [TASK ...] [-- OPTIONS] # state-based experts beside them, detached
 #   bash results/run.sh bc TASK [TASK ...] [-- OPTIONS]    # BC alone (1e4 steps, 3 seeds), detached
+#   bash results/run.sh ratio TASK [-- OPTIONS]            # LAIfO beside PatchAIL-W, for table_V-IfO's
+#                                                          # wall-clock ratio: the expert videos first, then
+#                                                          # both in the same minute, detached
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
 #   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times or until
@@ -77,6 +80,16 @@ experts)  # TASK ... [-- more train.py options, for every task]
 bc)  # TASK ... [-- more train.py options]; each renders its task's expert videos first where they are missing
   tasks_and_options "${@:2}"
   detach_each bc 0.1 "--num-seeds 3 $options" "${tasks[@]}" ;;
+ratio)  # TASK [-- OPTIONS], e.g. -- --seed 1 --num-worlds 2 --replay-capacity 400000 --checkpoint-every 0
+  task=${2:?task}; shift 2; [ "${1:-}" != "--" ] || shift; mkdir -p "$base/logs"
+  setsid nohup bash "$0" ratio_pair "$task" "$*" > "$base/logs/ratio_$task.log" 2>&1 < /dev/null &
+  echo "started $task: expert videos, then LAIfO and PatchAIL-W side by side; logs in $base/logs" ;;
+ratio_pair)  # internal: the ratio is of times to 75% of the expert, so neither run may spend its first
+  # minutes rendering the videos, or be slowed by the other rendering them
+  task=$2; XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task"
+  started=$(date -u +%Y%m%d_%H%M)
+  for algo in laifo patchail; do one "$task" "$algo" 0.3 "$started" $3 & done
+  wait ;;
 collect)
   out=${2:?dir}; mkdir -p "$out"
   # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one

@@ -163,6 +163,19 @@ def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, t
         experts.ensure_expert_data(cfg.replace(task_name="walker_walk"), str(tmp_path / "w.npz"), progress=quiet)
 
 
+def test_render_keeps_a_file_that_is_there_and_names_a_task_without_an_expert(shipped, tmp_path, monkeypatch,
+                                                                              capsys):
+    """`experts render` renders where train.py looks by default; it never remakes a file."""
+    monkeypatch.chdir(tmp_path)
+    path = tmp_path / loop.default_expert_path(Config.for_task(TASK))
+    path.parent.mkdir()
+    path.write_bytes(b"the user's")
+    experts.main(["render", TASK])
+    assert path.read_bytes() == b"the user's" and "is there already: kept" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="experts render: no expert data at .*no shipped expert for 'walker_walk'"):
+        experts.main(["render", "walker_walk"])
+
+
 def test_train_renders_and_caches_the_default_expert_data(shipped, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     train.main(["--env", TASK, "--algo", "dacfo", "--out-dir", "run", *TINY])

@@ -1,7 +1,8 @@
 """results/run.sh carries a run from one lent machine to the next: `carry` hands out its
 newest checkpoint and small files in parts, a few per call; `bring` joins them here;
 `send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
-stops once no run is left, and `bc`/`experts` hand the options after `--` to every run."""
+stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
+`ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered."""
 
 import filecmp
 import os
@@ -95,3 +96,28 @@ def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
         time.sleep(0.1)
     for name, options in want.items():
         assert options in (tmp_path / name).read_text(), (name, (tmp_path / name).read_text())
+
+
+def test_ratio_renders_the_expert_videos_before_starting_laifo_and_patchail_together(tmp_path):
+    """Both runs of the wall-clock ratio start after `experts render`, under one start time
+    (their run names), with the options after `--`; a `python` on PATH stands in for both."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    shim = bin_dir / "python"
+    shim.write_text('#!/bin/bash\necho "$@" >> "$LAIFO_RUNS/calls"\n')
+    shim.chmod(0o755)
+    sh(f"PATH={bin_dir}:$PATH bash {RUN_SH} ratio cup_catch -- --seed 1 --num-worlds 2", tmp_path)
+    calls = tmp_path / "calls"
+    for _ in range(100):  # detached
+        if calls.exists() and len(calls.read_text().splitlines()) == 3:
+            break
+        time.sleep(0.1)
+    render, *runs = calls.read_text().splitlines()
+    assert render == "-m laifo_jax.experts render cup_catch"
+    runs = sorted(line.split() for line in runs)
+    assert [r[:4] for r in runs] == [["train.py", "--env", "cup_catch", "--algo"]] * 2
+    assert [r[4] for r in runs] == ["laifo", "patchail"]
+    for r in runs:
+        assert " ".join(r[5:9]) == "--seed 1 --num-worlds 2", r
+    out_dirs = [r[r.index("--out-dir") + 1] for r in runs]
+    assert out_dirs[0].split("_gpu_")[1] == out_dirs[1].split("_gpu_")[1], out_dirs
