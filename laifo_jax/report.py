@@ -156,13 +156,16 @@ def grouped(lanes: list[Lane], key, split=lambda lane: ()) -> dict[tuple, list[L
     """Lanes pooled as seeds: {(*key(lane), *split(lane), setting): lanes}. Within one key, the
     hyperparameters whose values differ between its lanes split it further, and `setting` names a
     row's values of them ("lr=0.0003"; "" where nothing differs); `split` (the card) makes rows of
-    their own without narrowing what counts as differing. Fields only some lanes have do not split."""
+    their own without narrowing what counts as differing. Fields only some lanes have do not split,
+    nor do fields BC never reads (its replay, worlds, RL schedule: `_READ_BY_BC`)."""
     by_key = collections.defaultdict(list)
     for lane in lanes:
         by_key[key(lane)].append(lane)
     out = collections.defaultdict(list)
     for k, group in by_key.items():
         shared = set.intersection(*(set(lane.hparams) for lane in group))
+        if all(lane.algo == "bc" for lane in group):
+            shared &= _READ_BY_BC
         varied = sorted(f for f in shared if len({json.dumps(lane.hparams[f]) for lane in group}) > 1)
         for lane in group:
             out[(*k, *split(lane), ", ".join(f"{f}={_value(lane.hparams[f])}" for f in varied))].append(lane)
@@ -178,7 +181,7 @@ def departures(group: list[Lane]) -> str:
         return "n/a"
     if group[0].task not in TASKS:  # a task the paper does not have
         return "-"
-    # grouped() made a row of lanes that agree on every field: the first lane speaks for all
+    # grouped() made a row of lanes that agree on every field (BC: every field it reads): the first lane speaks for all
     first = group[0].hparams
     make = Config.for_states if first["observation"] == "states" else Config.for_task
     paper = dataclasses.asdict(make(group[0].task, **{f: first[f] for f in ("algo", "task_reward", "grad_penalty", "physics")}))

@@ -189,6 +189,17 @@ def test_report_counts_bc_in_gradient_steps(tmp_path):
     assert "| 1 | 1,000 gradient steps | 900 +- 0.0 |" in row
 
 
+def test_report_pools_bc_runs_that_differ_only_where_bc_never_reads(tmp_path):
+    # BC has no replay: runs with other replay sizes are seeds of one setting; random shifts are not
+    fake_run(tmp_path, "a", "cup_catch", "bc", [[0, 900]], bc_steps=500, replay_capacity=100_000)
+    fake_run(tmp_path, "b", "cup_catch", "bc", [[0, 700]], lane_info=[{"seed": 1}], bc_steps=500)
+    fake_run(tmp_path, "c", "cup_catch", "bc", [[0, 300]], bc_steps=500, bc_augment=True)
+    rows = {line.split("|")[3].strip(): line for line in report.build(str(tmp_path)).splitlines()
+            if line.startswith("| cup_catch | bc |")}
+    assert sorted(rows) == ["bc_augment=False", "bc_augment=True"]
+    assert "| 2 | 500 gradient steps | 800 +- 100 |" in rows["bc_augment=False"]
+
+
 def test_report_survives_a_row_cut_off_by_a_killed_run(tmp_path):
     fake_run(tmp_path, "a", "walker_walk", "laifo", [[0, 100]])
     with open(tmp_path / "a" / "metrics.csv", "a") as f:
