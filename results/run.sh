@@ -91,7 +91,7 @@ ratio_pair)  # internal: the ratio is of times to 75% of the expert, so neither 
   for algo in laifo patchail; do one "$task" "$algo" 0.3 "$started" $3 & done
   wait ;;
 collect)
-  out=${2:?dir}; mkdir -p "$out"
+  out=${2:?dir}; mkdir -p "$out" "$base/runs" "$base/logs"  # runs/ appears only once a run has its expert videos
   # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one
   tar -czf "$out/runs.tar.gz.tmp" --exclude='*.npz' --exclude='checkpoints' --exclude='*.mp4' -C "$base" runs logs
   mv "$out/runs.tar.gz.tmp" "$out/runs.tar.gz"

@@ -67,9 +67,8 @@ def test_bring_refuses_parts_that_do_not_make_the_run(tmp_path):
 
 def test_watch_stops_once_no_run_is_left(tmp_path):
     """A watch call on a lent machine whose runs have died ends after one collect, instead of
-    spending the rest of the call's device time."""
-    (tmp_path / "runs").mkdir()
-    (tmp_path / "logs").mkdir()
+    spending the rest of the call's device time; a collect before any run has made its
+    directory (while the expert videos render) still writes the archive."""
     out = sh(f"bash {RUN_SH} watch {tmp_path}/out 5", tmp_path)
     assert "no train.py is running: watch stops" in out and (tmp_path / "out" / "runs.tar.gz").exists()
 
