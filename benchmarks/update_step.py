@@ -6,7 +6,7 @@
 steps (2.1 GB), batch 256 agent + 256 expert stacks of 84x84x9, hidden 1024. Times
 (mean of 20 calls after a warm-up) `replay.add` (donated), `replay.sample`,
 `expert_sample`, the jitted `update` (default and highest matmul precision, and with
-bf16 convolutions, `Config.conv_dtype="bfloat16"`) and the
+bf16 convolutions, `Config.conv_dtype="bfloat16"`), PatchAIL-W's update, and the
 update over 2 and 4 lanes (`--lanes`), vmapped and by `lax.map` (the two `Trainer(lane_updates=)`),
 then writes the table into BENCHMARKS.md.
 """
@@ -59,14 +59,18 @@ def main(argv=None):
     ms, ebatch = timeit(jax.jit(lj.replay.expert_sample, static_argnums=2), expert, jax.random.key(3), cfg.batch_size)
     rows.append(("expert_sample B=256 of 100 x 1000 steps", ms))
 
-    variants = [("matmul precision default", cfg, "default"), ("matmul precision highest", cfg, "highest"),
-                ("conv_dtype bfloat16: convolutions in bf16", cfg.replace(conv_dtype="bfloat16"), "default")]
-    for name, variant, precision in variants:
+    # PatchAIL-W: the same steps plus a patch discriminator on the pixel pairs (and its gradient
+    # penalty, a second backward pass through it): its per-frame cost against LAIfO's
+    variants = [("LAIfO", "matmul precision default", cfg, "default"),
+                ("LAIfO", "matmul precision highest", cfg, "highest"),
+                ("LAIfO", "conv_dtype bfloat16: convolutions in bf16", cfg.replace(conv_dtype="bfloat16"), "default"),
+                ("PatchAIL-W", "matmul precision default", cfg.replace(algo="patchail"), "default")]
+    for algo, name, variant, precision in variants:
         with jax.default_matmul_precision(precision):
             state = lj.init(variant, jax.random.key(4), cfg.obs_shape, a_dim)
             ms, (_, metrics) = timeit(jax.jit(lj.update), state, batch, ebatch, jax.random.key(5))
             assert all(bool(jnp.isfinite(v)) for v in metrics.values()), metrics
-            rows.append((f"update (LAIfO, B=256, {name})", ms))
+            rows.append((f"update ({algo}, B=256, {name})", ms))
     for k in args.lanes:
         states = jax.vmap(lambda kk: lj.init(cfg, kk, cfg.obs_shape, a_dim))(jax.random.split(jax.random.key(6), k))
         stack = lambda x: jnp.stack([x] * k)

@@ -280,16 +280,22 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
             for tail_x, tail_y in _tails(group, "frames"):
                 axes[0].plot(tail_x, tail_y, color=line.get_color(), lw=0.8, alpha=0.6)
         expert = expert_return(task)
-        for ax, xlabel in zip(axes, ("frames", "wall-clock (min)")):
+        # GPU runs take minutes and CPU runs hours: on a log axis both can be read
+        axes[1].set_xscale("log")
+        for ax, xlabel in zip(axes, ("frames", "wall-clock (min, log scale)")):
             if expert:
                 ax.axhline(expert, color="k", ls="--", lw=1, label="expert")
                 ax.axhline(_THRESHOLD * expert, color="k", ls=":", lw=1, label="75% of expert")
             ax.set_xlabel(xlabel)
             ax.set_ylabel("eval return (mean, min-max over lanes;\nthin: a lane past the others)")
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
+        # below the plots, not over them: a task with many rows has a legend taller than an axis
+        handles, labels = axes[0].get_legend_handles_labels()
+        rows = -(-len(labels) // 2)
+        fig.set_size_inches(11, 4 + 0.2 * rows)
+        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
         fig.suptitle(task)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.2 * rows / (4 + 0.2 * rows) + 0.01, 1, 1))
         path = os.path.join(out_dir, f"{task}.png")
         fig.savefig(path + ".tmp.png", dpi=100)
         os.replace(path + ".tmp.png", path)
@@ -309,8 +315,9 @@ def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
     lines = ["## Wall-clock to 75% of the expert: LAIfO / PatchAIL-W", "",
              "table_V-IfO's last column, measured on our runs of both on the same card "
              "(`bash results/run.sh ratio TASK` starts the two together, once the expert videos are rendered).", "",
-             "| task | card | LAIfO: setting, lanes there, min | PatchAIL-W: setting, lanes there, min | ratio | paper |",
-             "|---|---|---|---|---|---|"]
+             "| task | card | LAIfO: setting, lanes there, min | PatchAIL-W: setting, lanes there, min | ratio | paper "
+             "| not as in the paper |",
+             "|---|---|---|---|---|---|---|"]
     pairs = [(k, group, o[3], other) for k, group in sorted(groups.items()) if k[1] == "laifo"
              for o, other in sorted(groups.items()) if o[:3] == (k[0], "patchail", k[2])]
     for (task, _, device, setting), laifo, patchail_setting, patchail in pairs:
@@ -328,9 +335,13 @@ def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
         else:
             ratio = "-"
         paper = WALLCLOCK_RATIO_LAIFO_PATCHAIL.get(task)
-        lines.append(f"| {task} | {device} | {cells[0]} | {cells[1]} | {ratio} | {'NA' if paper is None else paper} |")
+        # the settings' names are within each algorithm's runs; what both ran unlike the paper is what compares them
+        ran = [departures(g) for g in (laifo, patchail)]
+        ran = ran[0] if ran[0] == ran[1] else f"LAIfO: {ran[0]}; PatchAIL-W: {ran[1]}"
+        lines.append(f"| {task} | {device} | {cells[0]} | {cells[1]} | {ratio} | {'NA' if paper is None else paper} "
+                     f"| {ran} |")
     if not pairs:
-        lines.append("| no task has runs of both on one card yet | | | | | |")
+        lines.append("| no task has runs of both on one card yet | | | | | | |")
     return lines + [""]
 
 

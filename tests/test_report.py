@@ -173,13 +173,15 @@ def test_report_gives_the_wallclock_ratio_of_laifo_to_patchail(tmp_path, monkeyp
     fake_run(tmp_path, "l", "cup_catch", "laifo", [[0, 800, 900]])
     fake_run(tmp_path, "p", "cup_catch", "patchail", [[0, 100, 800, 900, 950], [0, 0, 0, 0, 900]])
     fake_run(tmp_path, "lw", "walker_walk", "laifo", [[0, 100, 900]])
-    fake_run(tmp_path, "pw", "walker_walk", "patchail", [[0, 100, 200, 300]])
+    fake_run(tmp_path, "pw", "walker_walk", "patchail", [[0, 100, 200, 300]], num_worlds=2)
     fake_run(tmp_path, "lc", "cheetah_run", "laifo", [[0, 800]])
     body = report.build(str(tmp_path))
     section = body[body.index("## Wall-clock to 75%"):body.index("## Learning curves")]
     rows = {line.split("|")[1].strip(): line for line in section.splitlines() if line.startswith("| ")}
-    assert "| -, 1/1, 1.0 | -, 2/2, 3.0 | 0.33 | 0.69 |" in rows["cup_catch"]
-    assert "| -, 1/1, 2.0 | -, 0/1, not reached | < 0.67 | 0.15 |" in rows["walker_walk"]
+    assert "| -, 1/1, 1.0 | -, 2/2, 3.0 | 0.33 | 0.69 | - |" in rows["cup_catch"]
+    # what each side ran unlike the paper, where the two differ
+    assert ("| -, 1/1, 2.0 | -, 0/1, not reached | < 0.67 | 0.15 | LAIfO: -; PatchAIL-W: num_worlds 2 (paper 1) |"
+            in rows["walker_walk"])
     assert "cheetah_run" not in rows
 
 
