@@ -9,8 +9,8 @@
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
 #   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times or until
-#                                                          # no train.py runs (a call cut short by the
-#                                                          # device budget still returns the last)
+#                                                          # no train.py (or expert render) runs (a call cut
+#                                                          # short by the device budget still returns the last)
 #   bash results/run.sh ingest DIR                         # here: -> results/runs/NAME (+ expert runs to ship)
 #   bash results/run.sh carry RUN DIR N                    # RUN's newest checkpoint + small files, in
 #                                                          # 15-MiB parts: the next N not yet handed -> DIR
@@ -102,7 +102,9 @@ watch)
   out=${2:?dir}; n=${3:?times}; mkdir -p "$out"
   for _ in $(seq "$n"); do
     sleep 55; bash "$0" collect "$out" > "$out/collect.txt" 2>&1
-    pgrep -f "train.py .*$base/runs/" > /dev/null || { echo "no train.py is running: watch stops (device time is not spent on nothing)"; break; }
+    # the expert videos that `ratio` renders before its runs start count as running
+    pgrep -f "train.py .*$base/runs/|laifo_jax.experts render" > /dev/null \
+      || { echo "no train.py is running: watch stops (device time is not spent on nothing)"; break; }
   done
   tail -n 60 "$out/collect.txt" ;;
 ingest)

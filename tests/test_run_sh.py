@@ -73,6 +73,17 @@ def test_watch_stops_once_no_run_is_left(tmp_path):
     assert "no train.py is running: watch stops" in out and (tmp_path / "out" / "runs.tar.gz").exists()
 
 
+def test_watch_goes_on_while_the_expert_videos_render(tmp_path):
+    """`ratio` renders the expert videos before any train.py starts: a watch begun then keeps
+    watching (it stopped at its first look, on an H100, and the machine nearly went back)."""
+    render = subprocess.Popen(["bash", "-c", 'exec -a "python -m laifo_jax.experts render cup_catch" sleep 120'])
+    try:
+        out = sh(f"bash {RUN_SH} watch {tmp_path}/out 1", tmp_path)
+    finally:
+        render.kill()
+    assert "watch stops" not in out and (tmp_path / "out" / "runs.tar.gz").exists()
+
+
 def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
     """`bc TASK ... -- OPTIONS` (an ablation such as --bc-augment) and `experts` start one
     detached train.py per task with the options; a `python` on PATH stands in for train.py."""
