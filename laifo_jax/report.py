@@ -291,11 +291,11 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
             ax.grid(alpha=0.3)
         # below the plots, not over them: a task with many rows has a legend taller than an axis
         handles, labels = axes[0].get_legend_handles_labels()
-        legend_rows = -(-len(labels) // 2)
-        fig.set_size_inches(11, 4 + 0.2 * legend_rows)
+        legend_in = 0.2 * -(-len(labels) // 2)  # inches: 0.2 per row of two entries
+        fig.set_size_inches(11, 4 + legend_in)
         fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
         fig.suptitle(task)
-        fig.tight_layout(rect=(0, 0.2 * legend_rows / (4 + 0.2 * legend_rows) + 0.01, 1, 1))
+        fig.tight_layout(rect=(0, legend_in / (4 + legend_in) + 0.01, 1, 1))
         path = os.path.join(out_dir, f"{task}.png")
         fig.savefig(path + ".tmp.png", dpi=100)
         os.replace(path + ".tmp.png", path)
