@@ -13,9 +13,10 @@ among that task and algorithm's runs on any card. Writes
 return normalised by the expert, frames and wall-clock to 75% of the expert return, card,
 date, and the values the row ran with that differ from the paper's protocol for its task;
 `results/gaps.md`, the hand-written account of gaps investigated, if there is one;
-each run's exact commands below the table) and `results/plots/TASK.png` (return
-vs frames and vs wall-clock, mean and min-max over lanes; BC, which trains offline, shows on
-the frames axis as a line at its last evaluation).
+each run's exact commands below the table) and `results/plots/TASK.png` for the agents that
+learn from pixels and `TASK_states.png` for those on states (return vs frames and vs wall-clock,
+mean and min-max over lanes; BC, which trains offline, shows on the frames axis as a line at its
+last evaluation).
 """
 
 from __future__ import annotations
@@ -249,6 +250,12 @@ def _tails(lanes: list[Lane], x: str):
     return [(getattr(lane, x)[n - 1:], lane.returns[n - 1:]) for lane in lanes if len(lane.returns) > n]
 
 
+# One figure per task and observation, so that the pixel agents' curves (the paper's table_V-IfO and
+# table_V-IL, over a few hundred thousand frames on a GPU) are not squeezed under the state-based
+# ones' (experts and table_IL-IfO, 1M frames over hours on a CPU): title and file-name suffix.
+_PLOT_OF = {"pixels": ("from pixels", ""), "states": ("from states", "_states")}
+
+
 def plot(lanes: list[Lane], out_dir: str) -> list[str]:
     import matplotlib
 
@@ -257,10 +264,10 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
 
     os.makedirs(out_dir, exist_ok=True)
     paths = []
-    by_task = collections.defaultdict(list)
+    by_figure = collections.defaultdict(list)
     for lane in lanes:
-        by_task[lane.task].append(lane)
-    for task, task_lanes in sorted(by_task.items()):
+        by_figure[lane.task, lane.hparams["observation"]].append(lane)
+    for (task, observation), task_lanes in sorted(by_figure.items()):
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
         for (algo, device, setting), group in sorted(grouped(task_lanes, lambda lane: (lane.algo,), lambda lane: (lane.device,)).items()):
             label = (f"{algo}{f' {setting}' if setting else ''}, {device.split(',')[0]} "
@@ -282,6 +289,7 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         expert = expert_return(task)
         # GPU runs take minutes and CPU runs hours: on a log axis both can be read
         axes[1].set_xscale("log")
+        axes[0].xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(sep=""))  # 150k, not 150000 run into its neighbours
         for ax, xlabel in zip(axes, ("frames", "wall-clock (min, log scale)")):
             if expert:
                 ax.axhline(expert, color="k", ls="--", lw=1, label="expert")
@@ -294,13 +302,18 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         legend_in = 0.2 * -(-len(labels) // 2)  # inches: 0.2 per row of two entries
         fig.set_size_inches(11, 4 + legend_in)
         fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
-        fig.suptitle(task)
+        fig.suptitle(f"{task}, {_PLOT_OF[observation][0]}")
         fig.tight_layout(rect=(0, legend_in / (4 + legend_in) + 0.01, 1, 1))
-        path = os.path.join(out_dir, f"{task}.png")
+        path = os.path.join(out_dir, f"{task}{_PLOT_OF[observation][1]}.png")
         fig.savefig(path + ".tmp.png", dpi=100)
         os.replace(path + ".tmp.png", path)
         plt.close(fig)
         paths.append(path)
+    # a figure whose runs are gone (or an older name of one) must not outlive them; only names this
+    # function writes are removed, nothing else in out_dir
+    owned = {f"{task}{suffix}.png" for task in TASKS for _, suffix in _PLOT_OF.values()}
+    for name in sorted((set(os.listdir(out_dir)) & owned) - {os.path.basename(p) for p in paths}):
+        os.remove(os.path.join(out_dir, name))
     return paths
 
 

@@ -31,6 +31,9 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
     fake_run(tmp_path, "d", "cup_catch", "laifo", [[0, 900, 950], [0, 10, 20]],
              lane_info=[{"seed": 0, "grad_penalty": 10.0}, {"seed": 0, "grad_penalty": 0.0}], observation="states",
              augment=False, frame_stack=1)
+    (tmp_path / "plots").mkdir()
+    (tmp_path / "plots" / "walker_run.png").write_bytes(b"a figure of runs since removed")
+    (tmp_path / "plots" / "sketch.png").write_bytes(b"the user's own")
     body = report.build(str(tmp_path))
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in body.splitlines() if line.startswith("| c")}
     laifo = rows[("cartpole_swingup", "laifo")]
@@ -43,8 +46,11 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
     assert "1,000 of 3,000 (cut short)" in rows[("cartpole_swingup", "lail")]
     assert "not reached" in rows[("cartpole_swingup", "lail")]
     assert "971 +- 3.9" in rows[("cup_catch", "dacfo")] and "859 +- 143" in rows[("cup_catch", "dacfo_no_gp")]
+    # a figure per task and observation: cup_catch's only run is on states
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
+        "cartpole_swingup.png", "cup_catch_states.png", "sketch.png"]
     assert (tmp_path / "plots" / "cartpole_swingup.png").stat().st_size > 1000
-    assert (tmp_path / "plots" / "cup_catch.png").exists()
+    assert "![cup_catch_states](plots/cup_catch_states.png)" in body
     assert "- `a`: `python train.py ...`" in body  # each run with its command
     assert (tmp_path / "README.md").read_text() == body
 
