@@ -93,15 +93,23 @@ ratio_pair)  # internal: the ratio is of times to 75% of the expert, so neither 
 collect)
   out=${2:?dir}; mkdir -p "$out" "$base/runs" "$base/logs"  # runs/ appears only once a run has its expert videos
   # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one
-  tar -czf "$out/runs.tar.gz.tmp" --exclude='*.npz' --exclude='checkpoints' --exclude='*.mp4' -C "$base" runs logs
+  # '*.tmp': files being written atomically (a policy mid-save); tar's status 1 is "file changed as we
+  # read it" (a run appending to its logs), an archive still whole for the rest, and the next collect
+  # takes the changed file: only a status above 1 fails the collect
+  tar -czf "$out/runs.tar.gz.tmp" --exclude='*.npz' --exclude='*.tmp' --exclude='checkpoints' --exclude='*.mp4' \
+    -C "$base" runs logs || { s=$?; [ $s -eq 1 ] || exit $s; }
   mv "$out/runs.tar.gz.tmp" "$out/runs.tar.gz"
   best=$(cd "$base/runs" && compgen -G "*_expert_gpu_*/policies/lane*_best.npz" || true)
-  [ -z "$best" ] || { (cd "$base/runs" && tar -czf "$out/policies.tar.gz.tmp" $best) && mv "$out/policies.tar.gz.tmp" "$out/policies.tar.gz"; }
+  [ -z "$best" ] || { (cd "$base/runs" && { tar -czf "$out/policies.tar.gz.tmp" $best || { s=$?; [ $s -eq 1 ] || exit $s; }; }) \
+    && mv "$out/policies.tar.gz.tmp" "$out/policies.tar.gz"; }
   for f in "$base"/logs/*.log; do echo "== $f"; grep -v '^WARNING\|^I0000\|^W0000' "$f" | tail -n 6 || true; done ;;
 watch)
   out=${2:?dir}; n=${3:?times}; mkdir -p "$out"
   for _ in $(seq "$n"); do
-    sleep 55; bash "$0" collect "$out" > "$out/collect.txt" 2>&1
+    # a failed collect must not end the call early: the lent machine goes back 30 s after a call
+    # ends, and the runs with it (LAIFO_WATCH_S: a shorter minute, for the tests)
+    sleep "${LAIFO_WATCH_S:-55}"; bash "$0" collect "$out" > "$out/collect.txt" 2>&1 \
+      || echo "collect failed (exit $?), watch goes on: $out/collect.txt says why"
     # the expert videos that `ratio` renders before its runs start count as running
     pgrep -f "train.py .*$base/runs/|laifo_jax.experts render" > /dev/null \
       || { echo "no train.py is running: watch stops (device time is not spent on nothing)"; break; }

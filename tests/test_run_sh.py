@@ -2,7 +2,9 @@
 newest checkpoint and small files in parts, a few per call; `bring` joins them here;
 `send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
 stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
-`ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered."""
+`ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered; a
+`collect` neither fails nor packs half-written files while runs write, and a failed one does
+not end a `watch`."""
 
 import filecmp
 import os
@@ -13,7 +15,7 @@ RUN_SH = os.path.join(os.path.dirname(__file__), "..", "results", "run.sh")
 
 
 def sh(cmd, base, cwd=None):
-    env = {**os.environ, "LAIFO_RUNS": str(base)}
+    env = {**os.environ, "LAIFO_RUNS": str(base), "LAIFO_WATCH_S": "1"}  # watch: a minute of 1 s
     out = subprocess.run(["bash", "-c", cmd], env=env, cwd=cwd, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     return out.stdout
@@ -82,6 +84,40 @@ def test_watch_goes_on_while_the_expert_videos_render(tmp_path):
     finally:
         render.kill()
     assert "watch stops" not in out and (tmp_path / "out" / "runs.tar.gz").exists()
+
+
+def tar_on_path(tmp_path, status):
+    """A `tar` that does the real one's work, then exits with `status` (1: "file changed as we read it")."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir(exist_ok=True)
+    real = subprocess.run(["bash", "-c", "command -v tar"], capture_output=True, text=True).stdout.strip()
+    (bin_dir / "tar").write_text(f'#!/bin/bash\n{real} "$@"\nexit {status}\n')
+    (bin_dir / "tar").chmod(0o755)
+    return f"PATH={bin_dir}:$PATH"
+
+
+def test_collect_keeps_an_archive_while_runs_write_and_leaves_out_half_written_files(tmp_path):
+    """On an H200 a policy mid-save (`.lane1_best.npz.XXXX.tmp`) changed as tar read it: tar's status
+    1 failed the collect, so that minute's archive was never renamed into place."""
+    policies = tmp_path / "runs" / "r1" / "policies"
+    policies.mkdir(parents=True)
+    (tmp_path / "runs" / "r1" / "metrics.csv").write_text("frame,lane\n0,0\n")
+    (policies / ".lane1_best.npz.vtf9yyth.tmp").write_bytes(b"half a policy")
+    sh(f"{tar_on_path(tmp_path, 1)} bash {RUN_SH} collect {tmp_path}/out", tmp_path)
+    names = sh(f"tar -tzf {tmp_path}/out/runs.tar.gz", tmp_path).split()
+    assert "runs/r1/metrics.csv" in names and not any(n.endswith(".tmp") for n in names)
+    assert not (tmp_path / "out" / "runs.tar.gz.tmp").exists()
+
+
+def test_a_failed_collect_does_not_end_the_watch(tmp_path):
+    """The watch that met that failure ended its call there, minutes early, and the machine goes
+    back 30 s after a call ends: a collect that fails is reported and the watch goes on."""
+    render = subprocess.Popen(["bash", "-c", 'exec -a "python -m laifo_jax.experts render cup_catch" sleep 120'])
+    try:
+        out = sh(f"{tar_on_path(tmp_path, 2)} bash {RUN_SH} watch {tmp_path}/out 2", tmp_path)
+    finally:
+        render.kill()
+    assert out.count("collect failed (exit 2), watch goes on") == 2
 
 
 def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
