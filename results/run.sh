@@ -6,6 +6,8 @@
 #   bash results/run.sh ratio TASK [-- OPTIONS]            # LAIfO beside PatchAIL-W, for table_V-IfO's
 #                                                          # wall-clock ratio: the expert videos first, then
 #                                                          # both in the same minute, detached
+#   bash results/run.sh alone TASK ALGO [-- OPTIONS]       # the expert videos, then one run of ALGO with the
+#                                                          # card to itself (its seeds in one process), detached
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
 #   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times or until
@@ -82,13 +84,20 @@ bc)  # TASK ... [-- more train.py options]; each renders its task's expert video
   detach_each bc 0.1 "--num-seeds 3 $options" "${tasks[@]}" ;;
 ratio)  # TASK [-- OPTIONS], e.g. -- --seed 1 --num-worlds 2 --replay-capacity 400000 --checkpoint-every 0
   task=${2:?task}; shift 2; [ "${1:-}" != "--" ] || shift; mkdir -p "$base/logs"
-  setsid nohup bash "$0" ratio_pair "$task" "$*" > "$base/logs/ratio_$task.log" 2>&1 < /dev/null &
+  # the ratio is of times to 75% of the expert: neither run may spend its first minutes rendering
+  # the videos, or be slowed by the other rendering them
+  setsid nohup bash "$0" after_render "$task" 0.3 "$*" laifo patchail > "$base/logs/ratio_$task.log" 2>&1 < /dev/null &
   echo "started $task: expert videos, then LAIfO and PatchAIL-W side by side; logs in $base/logs" ;;
-ratio_pair)  # internal: the ratio is of times to 75% of the expert, so neither run may spend its first
-  # minutes rendering the videos, or be slowed by the other rendering them
-  task=$2; XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task"
+alone)  # TASK ALGO [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 2 --replay-capacity 400000
+  task=${2:?task}; algo=${3:?algo}; shift 3; [ "${1:-}" != "--" ] || shift; mkdir -p "$base/logs"
+  # the card to one process (its seeds mapped in it), 0.15 left for Warp and the CUDA context
+  setsid nohup bash "$0" after_render "$task" 0.85 "$*" "$algo" > "$base/logs/alone_$task.log" 2>&1 < /dev/null &
+  echo "started $task: expert videos, then $algo alone on the card; logs in $base/logs" ;;
+after_render)  # internal: TASK MEM_FRACTION "OPTIONS" ALGO...: the expert videos, then the runs, one start time
+  task=$2; mem=$3; options=$4; shift 4
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task"
   started=$(date -u +%Y%m%d_%H%M)
-  for algo in laifo patchail; do one "$task" "$algo" 0.3 "$started" $3 & done
+  for algo in "$@"; do one "$task" "$algo" "$mem" "$started" $options & done
   wait ;;
 collect)
   out=${2:?dir}; mkdir -p "$out" "$base/runs" "$base/logs"  # runs/ appears only once a run has its expert videos
@@ -110,7 +119,7 @@ watch)
     # ends, and the runs with it (LAIFO_WATCH_S: a shorter minute, for the tests)
     sleep "${LAIFO_WATCH_S:-55}"; bash "$0" collect "$out" > "$out/collect.txt" 2>&1 \
       || echo "collect failed (exit $?), watch goes on: $out/collect.txt says why"
-    # the expert videos that `ratio` renders before its runs start count as running
+    # the expert videos that `ratio` and `alone` render before their runs start count as running
     pgrep -f "train.py .*$base/runs/|laifo_jax.experts render" > /dev/null \
       || { echo "no train.py is running: watch stops (device time is not spent on nothing)"; break; }
   done

@@ -2,7 +2,8 @@
 newest checkpoint and small files in parts, a few per call; `bring` joins them here;
 `send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
 stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
-`ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered; a
+`ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered (and
+`alone` its one run); a
 `collect` neither fails nor packs half-written files while runs write, and a failed one does
 not end a `watch`."""
 
@@ -144,26 +145,38 @@ def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
         assert options in (tmp_path / name).read_text(), (name, (tmp_path / name).read_text())
 
 
-def test_ratio_renders_the_expert_videos_before_starting_laifo_and_patchail_together(tmp_path):
-    """Both runs of the wall-clock ratio start after `experts render`, under one start time
-    (their run names), with the options after `--`; a `python` on PATH stands in for both."""
+def python_calls(tmp_path, command, n):
+    """The first `n` calls of `python` (a stand-in on PATH, which records its memory fraction and
+    arguments, in order) that the detached runs of a run.sh `command` make."""
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     shim = bin_dir / "python"
-    shim.write_text('#!/bin/bash\necho "$@" >> "$LAIFO_RUNS/calls"\n')
+    shim.write_text('#!/bin/bash\necho "$XLA_PYTHON_CLIENT_MEM_FRACTION $@" >> "$LAIFO_RUNS/calls"\n')
     shim.chmod(0o755)
-    sh(f"PATH={bin_dir}:$PATH bash {RUN_SH} ratio cup_catch -- --seed 1 --num-worlds 2", tmp_path)
+    sh(f"PATH={bin_dir}:$PATH bash {RUN_SH} {command}", tmp_path)
     calls = tmp_path / "calls"
     for _ in range(100):  # detached
-        if calls.exists() and len(calls.read_text().splitlines()) == 3:
+        if calls.exists() and len(calls.read_text().splitlines()) == n:
             break
         time.sleep(0.1)
-    render, *runs = calls.read_text().splitlines()
-    assert render == "-m laifo_jax.experts render cup_catch"
-    runs = sorted(line.split() for line in runs)
+    return calls.read_text().splitlines()
+
+
+def test_ratio_renders_the_expert_videos_before_starting_laifo_and_patchail_together(tmp_path):
+    """Both runs of the wall-clock ratio start after `experts render`, under one start time
+    (their run names), with the options after `--`; a `python` on PATH stands in for both."""
+    render, *runs = python_calls(tmp_path, "ratio cup_catch -- --seed 1 --num-worlds 2", 3)
+    assert render == "0.5 -m laifo_jax.experts render cup_catch"
+    runs = sorted(line.split()[1:] for line in runs if line.startswith("0.3 "))
     assert [r[:4] for r in runs] == [["train.py", "--env", "cup_catch", "--algo"]] * 2
     assert [r[4] for r in runs] == ["laifo", "patchail"]
     for r in runs:
         assert " ".join(r[5:9]) == "--seed 1 --num-worlds 2", r
     out_dirs = [r[r.index("--out-dir") + 1] for r in runs]
     assert out_dirs[0].split("_gpu_")[1] == out_dirs[1].split("_gpu_")[1], out_dirs
+
+
+def test_alone_renders_the_expert_videos_then_gives_the_card_to_one_run(tmp_path):
+    render, run = python_calls(tmp_path, "alone cup_catch lail -- --num-seeds 3 --num-worlds 2", 2)
+    assert render == "0.5 -m laifo_jax.experts render cup_catch"
+    assert run.startswith("0.85 train.py --env cup_catch --algo lail --num-seeds 3 --num-worlds 2 --device gpu"), run
