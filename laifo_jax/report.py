@@ -269,7 +269,8 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         by_figure[lane.task, lane.hparams["observation"]].append(lane)
     for (task, observation), task_lanes in sorted(by_figure.items()):
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for (algo, device, setting), group in sorted(grouped(task_lanes, lambda lane: (lane.algo,), lambda lane: (lane.device,)).items()):
+        groups = grouped(task_lanes, lambda lane: (lane.algo,), lambda lane: (lane.device,))
+        for (algo, device, setting), group in sorted(groups.items()):
             label = (f"{algo}{f' {setting}' if setting else ''}, {device.split(',')[0]} "
                      f"({len(group)} lane{'s' if len(group) > 1 else ''})")
             xs, mean, lo, hi = _curve(group, "elapsed_s")
@@ -289,7 +290,10 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         expert = expert_return(task)
         # GPU runs take minutes and CPU runs hours: on a log axis both can be read
         axes[1].set_xscale("log")
-        axes[0].xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(sep=""))  # 150k, not 150000 run into its neighbours
+        if any(algo != "bc" for algo, _, _ in groups):  # 150k, not 150000 run into its neighbours
+            axes[0].xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(sep=""))
+        else:  # BC alone: it has no env frames to draw
+            axes[0].set_xticks([])
         for ax, xlabel in zip(axes, ("frames", "wall-clock (min, log scale)")):
             if expert:
                 ax.axhline(expert, color="k", ls="--", lw=1, label="expert")
@@ -297,6 +301,9 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
             ax.set_xlabel(xlabel)
             ax.set_ylabel("eval return (mean, min-max over lanes;\nthin: a lane past the others)")
             ax.grid(alpha=0.3)
+        bottom, top = zip(*(ax.get_ylim() for ax in axes))
+        for ax in axes:  # one return scale for both
+            ax.set_ylim(min(bottom), max(top))
         # below the plots, not over them: a task with many rows has a legend taller than an axis
         handles, labels = axes[0].get_legend_handles_labels()
         legend_in = 0.2 * -(-len(labels) // 2)  # inches: 0.2 per row of two entries
