@@ -95,7 +95,9 @@ alone)  # TASK ALGO [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 2 --replay-
   echo "started $task: expert videos, then $algo alone on the card; logs in $base/logs" ;;
 after_render)  # internal: TASK MEM_FRACTION "OPTIONS" ALGO...: the expert videos, then the runs, one start time
   task=$2; mem=$3; options=$4; shift 4
-  XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task"
+  for algo in "$@"; do  # DrQ-v2 and the state-based expert learn from the task reward alone
+    case $algo in drqv2|expert) ;; *) XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task"; break ;; esac
+  done
   started=$(date -u +%Y%m%d_%H%M)
   for algo in "$@"; do one "$task" "$algo" "$mem" "$started" $options & done
   wait ;;
