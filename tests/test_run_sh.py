@@ -3,9 +3,8 @@ newest checkpoint and small files in parts, a few per call; `bring` joins them h
 `send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
 stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
 `ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered (and
-`alone` its one run); a
-`collect` neither fails nor packs half-written files while runs write, and a failed one does
-not end a `watch`."""
+`alone` its one run); a `collect` neither fails nor packs half-written files while runs
+write, and a failed one does not end a `watch`."""
 
 import filecmp
 import os
