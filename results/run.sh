@@ -44,6 +44,12 @@ one() {  # TASK ALGO MEM_FRACTION STARTED [train.py options]
   XLA_PYTHON_CLIENT_MEM_FRACTION=$mem python train.py --env "$task" --algo "$algo" "$@" --device gpu \
     --video-every 0 --out-dir "$base/runs/${task}_${algo}_gpu_$started" > "$base/logs/${task}_${algo}.log" 2>&1
 }
+# tar -czf ARCHIVE ...: files being written atomically ('*.tmp', a policy mid-save) left out; status 1,
+# "file changed as we read it" (a run appending to its logs), is an archive still whole for the rest,
+# and the next collect takes the changed file: only a status above 1 fails.
+tar_gz() {
+  tar -czf "$1" --exclude='*.tmp' "${@:2}" || { local s=$?; [ $s -eq 1 ] || return $s; }
+}
 # The arguments TASK ... [-- OPTIONS] as tasks=(TASK ...) and options="OPTIONS" (train.py's, for every task).
 tasks_and_options() {
   tasks=(); while [ $# -gt 0 ] && [ "$1" != "--" ]; do tasks+=("$1"); shift; done; shift $(( $# > 0 )); options="$*"
@@ -104,15 +110,10 @@ after_render)  # internal: TASK MEM_FRACTION "OPTIONS" ALGO...: the expert video
 collect)
   out=${2:?dir}; mkdir -p "$out" "$base/runs" "$base/logs"  # runs/ appears only once a run has its expert videos
   # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one
-  # '*.tmp': files being written atomically (a policy mid-save); tar's status 1 is "file changed as we
-  # read it" (a run appending to its logs), an archive still whole for the rest, and the next collect
-  # takes the changed file: only a status above 1 fails the collect
-  tar -czf "$out/runs.tar.gz.tmp" --exclude='*.npz' --exclude='*.tmp' --exclude='checkpoints' --exclude='*.mp4' \
-    -C "$base" runs logs || { s=$?; [ $s -eq 1 ] || exit $s; }
+  tar_gz "$out/runs.tar.gz.tmp" --exclude='*.npz' --exclude='checkpoints' --exclude='*.mp4' -C "$base" runs logs
   mv "$out/runs.tar.gz.tmp" "$out/runs.tar.gz"
   best=$(cd "$base/runs" && compgen -G "*_expert_gpu_*/policies/lane*_best.npz" || true)
-  [ -z "$best" ] || { (cd "$base/runs" && { tar -czf "$out/policies.tar.gz.tmp" $best || { s=$?; [ $s -eq 1 ] || exit $s; }; }) \
-    && mv "$out/policies.tar.gz.tmp" "$out/policies.tar.gz"; }
+  [ -z "$best" ] || { (cd "$base/runs" && tar_gz "$out/policies.tar.gz.tmp" $best) && mv "$out/policies.tar.gz.tmp" "$out/policies.tar.gz"; }
   for f in "$base"/logs/*.log; do echo "== $f"; grep -v '^WARNING\|^I0000\|^W0000' "$f" | tail -n 6 || true; done ;;
 watch)
   out=${2:?dir}; n=${3:?times}; mkdir -p "$out"
