@@ -6,6 +6,7 @@ stops once no run is left, `bc`/`experts` hand the options after `--` to every r
 `alone` its one run); a `collect` neither fails nor packs half-written files while runs
 write, and a failed one does not end a `watch`."""
 
+import contextlib
 import filecmp
 import os
 import subprocess
@@ -75,25 +76,37 @@ def test_watch_stops_once_no_run_is_left(tmp_path):
     assert "no train.py is running: watch stops" in out and (tmp_path / "out" / "runs.tar.gz").exists()
 
 
+@contextlib.contextmanager
+def expert_render():
+    """A process that `watch` takes for an expert render (`ratio` and `alone` run one before their runs)."""
+    render = subprocess.Popen(["bash", "-c", 'exec -a "python -m laifo_jax.experts render cup_catch" sleep 120'])
+    try:
+        yield
+    finally:
+        render.kill()
+
+
+def stand_in(tmp_path, name, script):
+    """`name` on PATH as a bash `script`: the PATH setting that puts it before the real one."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir(exist_ok=True)
+    (bin_dir / name).write_text(f"#!/bin/bash\n{script}\n")
+    (bin_dir / name).chmod(0o755)
+    return f"PATH={bin_dir}:$PATH"
+
+
 def test_watch_goes_on_while_the_expert_videos_render(tmp_path):
     """`ratio` renders the expert videos before any train.py starts: a watch begun then keeps
     watching (it stopped at its first look, on an H100, and the machine nearly went back)."""
-    render = subprocess.Popen(["bash", "-c", 'exec -a "python -m laifo_jax.experts render cup_catch" sleep 120'])
-    try:
+    with expert_render():
         out = sh(f"bash {RUN_SH} watch {tmp_path}/out 1", tmp_path)
-    finally:
-        render.kill()
     assert "watch stops" not in out and (tmp_path / "out" / "runs.tar.gz").exists()
 
 
 def tar_on_path(tmp_path, status):
     """A `tar` that does the real one's work, then exits with `status` (1: "file changed as we read it")."""
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir(exist_ok=True)
     real = subprocess.run(["bash", "-c", "command -v tar"], capture_output=True, text=True).stdout.strip()
-    (bin_dir / "tar").write_text(f'#!/bin/bash\n{real} "$@"\nexit {status}\n')
-    (bin_dir / "tar").chmod(0o755)
-    return f"PATH={bin_dir}:$PATH"
+    return stand_in(tmp_path, "tar", f'{real} "$@"\nexit {status}')
 
 
 def test_collect_keeps_an_archive_while_runs_write_and_leaves_out_half_written_files(tmp_path):
@@ -112,23 +125,15 @@ def test_collect_keeps_an_archive_while_runs_write_and_leaves_out_half_written_f
 def test_a_failed_collect_does_not_end_the_watch(tmp_path):
     """The watch that met that failure ended its call there, minutes early, and the machine goes
     back 30 s after a call ends: a collect that fails is reported and the watch goes on."""
-    render = subprocess.Popen(["bash", "-c", 'exec -a "python -m laifo_jax.experts render cup_catch" sleep 120'])
-    try:
+    with expert_render():
         out = sh(f"{tar_on_path(tmp_path, 2)} bash {RUN_SH} watch {tmp_path}/out 2", tmp_path)
-    finally:
-        render.kill()
     assert out.count("collect failed (exit 2), watch goes on") == 2
 
 
 def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
     """`bc TASK ... -- OPTIONS` (an ablation such as --bc-augment) and `experts` start one
     detached train.py per task with the options; a `python` on PATH stands in for train.py."""
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    shim = bin_dir / "python"
-    shim.write_text('#!/bin/bash\necho "$@" > "$LAIFO_RUNS/args_$3_$5"\n')  # train.py --env TASK --algo ALGO
-    shim.chmod(0o755)
-    path = f"PATH={bin_dir}:$PATH"
+    path = stand_in(tmp_path, "python", 'echo "$@" > "$LAIFO_RUNS/args_$3_$5"')  # train.py --env TASK --algo ALGO
     sh(f"{path} bash {RUN_SH} bc cup_catch walker_walk -- --bc-augment --replay-capacity 100000", tmp_path)
     sh(f"{path} bash {RUN_SH} experts hopper_stand -- --frames 2000", tmp_path)
     sh(f"{path} bash {RUN_SH} bc cartpole_swingup", tmp_path)
@@ -147,12 +152,8 @@ def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
 def python_calls(tmp_path, command, n):
     """The first `n` calls of `python` (a stand-in on PATH, which records its memory fraction and
     arguments, in order) that the detached runs of a run.sh `command` make."""
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    shim = bin_dir / "python"
-    shim.write_text('#!/bin/bash\necho "$XLA_PYTHON_CLIENT_MEM_FRACTION $@" >> "$LAIFO_RUNS/calls"\n')
-    shim.chmod(0o755)
-    sh(f"PATH={bin_dir}:$PATH bash {RUN_SH} {command}", tmp_path)
+    path = stand_in(tmp_path, "python", 'echo "$XLA_PYTHON_CLIENT_MEM_FRACTION $@" >> "$LAIFO_RUNS/calls"')
+    sh(f"{path} bash {RUN_SH} {command}", tmp_path)
     calls = tmp_path / "calls"
     for _ in range(100):  # detached
         if calls.exists() and len(calls.read_text().splitlines()) == n:
