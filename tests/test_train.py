@@ -119,6 +119,30 @@ def check_run_directory(out, rows, saved):
                                     "lane_updates": "map"}  # the default for pixel agents
 
 
+def test_a_lane_of_a_two_seed_run_is_the_one_seed_run_of_its_seed(tmp_path, expert_file):
+    """Seeds in one process are the runs each seed gives alone: lanes share no randomness, data or
+    state, and `--seed 1` starts where lane 1 does. Equal up to float rounding (the lanes' programs
+    are batched differently)."""
+    short = [*TINY, "--frames", "80"]  # updates from frame 60, evaluations at 0, 40, 80
+    runs = {}
+    for name, seeds in (("two", ["--num-seeds", "2"]), ("one", ["--num-seeds", "1", "--seed", "1"])):
+        train.main(["--env", TASK, *seeds, "--expert", str(expert_file), "--out-dir", str(tmp_path / name),
+                    "--checkpoint-every", "0", "--video-every", "0", *short])
+        runs[name] = read_rows(tmp_path / name)
+    lane1 = [r for r in runs["two"] if r["lane"] == "1"]
+    alone = runs["one"]
+    assert [(r["frame"], r["seed"]) for r in lane1] == [(r["frame"], r["seed"]) for r in alone] == [
+        ("0", "1"), ("40", "1"), ("80", "1")]
+    timing = {"frame", "lane", "seed", "elapsed_s", "frames_per_s"}
+    for together, by_itself in zip(lane1, alone):
+        for name in sorted(set(together) - timing):
+            np.testing.assert_allclose(float(together[name] or "nan"), float(by_itself[name] or "nan"),
+                                       rtol=1e-4, atol=1e-6, err_msg=f"{name} at frame {together['frame']}")
+    assert float(lane1[-1]["critic_loss"]) > 0  # frame 80 is after updates, so the losses were compared
+    lane0_last = [r for r in runs["two"] if r["lane"] == "0"][-1]
+    assert lane0_last["critic_loss"] != lane1[-1]["critic_loss"]  # and seed 0 is another run
+
+
 def test_refuses_to_overwrite_a_run(tmp_path, expert_file):
     out = tmp_path / "run"
     out.mkdir()
