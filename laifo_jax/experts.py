@@ -2,8 +2,11 @@
 
 As in the paper, an expert is DDPG on the fully observable states (our own DDPG: the
 LAIfO update with an identity encoder and the task reward, `train.py --algo expert`).
+For the humanoids, whose DDPG expert takes more GPU hours than a lease holds, PPO on
+thousands of worlds (laifo_jax/ppo.py) saves policies in the same format.
 
     python train.py --env cheetah_run --algo expert --hidden-dim 256 --num-worlds 16
+    python -m laifo_jax.ppo --env humanoid_walk --out-dir runs/humanoid_walk_ppo
     python -m laifo_jax.experts ship runs/cheetah_run_expert_...   # best policy -> package
     python -m laifo_jax.experts table                             # -> results/experts.md
     python -m laifo_jax.experts render cup_catch                  # expert videos, before the runs
@@ -202,7 +205,7 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
     cfg = Config(**run["config"])
     if cfg.algo != "rl" or cfg.observation != "states":
         raise ValueError(f"{run_dir!r} is a {cfg.algo!r} run on {cfg.observation!r}; experts come from "
-                         "`train.py --algo expert` runs (DDPG on states).")
+                         "`train.py --algo expert` runs (DDPG on states) or `python -m laifo_jax.ppo` runs.")
     policy, path = _best_policy(run_dir)
     task = cfg.task_name
     progress(f"{task}: best policy {path} (training eval {policy.meta['eval_return']:.1f} at frame "

@@ -91,6 +91,9 @@ def read_run(run_dir: str) -> list[Lane]:
             except (KeyError, TypeError, ValueError):
                 continue  # a row cut off by a killed run
     budget = "bc_steps" if config["algo"] == "bc" else "num_train_frames"  # BC logs gradient steps as frames
+    # state experts come from DDPG (train.py --algo expert) or PPO (laifo_jax.ppo): a row each
+    trainer = {"trainer": run.get("run_options", {}).get("trainer", "ddpg")} if (
+        config["algo"] == "rl" and config.get("observation") == "states") else {}
     lanes = []
     for i, info in enumerate(lane_info):
         if not rows[i]:
@@ -99,7 +102,7 @@ def read_run(run_dir: str) -> list[Lane]:
         lanes.append(Lane(run=run_dir, task=config["task_name"], algo=algo_name(config, info), frames=frames,
                           elapsed_s=elapsed, returns=returns, target_frames=int(config[budget]),
                           device=_devices(run), started=run.get("started", "")[:10],
-                          hparams={k: v for k, v in {**_DEFAULTS, **config, **info}.items()
+                          hparams={k: v for k, v in {**_DEFAULTS, **config, **trainer, **info}.items()
                                    if k not in _NOT_SETTINGS}))
     return lanes
 

@@ -8,6 +8,8 @@
 #                                                          # both in the same minute, detached
 #   bash results/run.sh alone TASK ALGO [-- OPTIONS]       # the expert videos, then one run of ALGO with the
 #                                                          # card to itself (its seeds in one process), detached
+#   bash results/run.sh ppo TASK [-- OPTIONS]              # a PPO state expert (laifo_jax.ppo: the humanoids,
+#                                                          # whose DDPG expert takes GPU hours), alone, detached
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
 #   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times or until
@@ -99,6 +101,11 @@ alone)  # TASK ALGO [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 2 --replay-
   # the card to one process (its seeds mapped in it), 0.15 left for Warp and the CUDA context
   setsid nohup bash "$0" after_render "$task" 0.85 "$*" "$algo" > "$base/logs/alone_$task.log" 2>&1 < /dev/null &
   echo "started $task: expert videos, then $algo alone on the card; logs in $base/logs" ;;
+ppo)  # TASK [-- laifo_jax.ppo options]; named *_expert_gpu_* so that collect packs its best policy
+  task=${2:?task}; shift 2; [ "${1:-}" != "--" ] || shift; mkdir -p "$base/logs" "$base/runs"
+  XLA_PYTHON_CLIENT_MEM_FRACTION=0.85 setsid nohup python -m laifo_jax.ppo --env "$task" "$@" \
+    --out-dir "$base/runs/${task}_expert_gpu_$(date -u +%Y%m%d_%H%M)" > "$base/logs/${task}_ppo.log" 2>&1 < /dev/null &
+  echo "started $task: a PPO expert alone on the card; logs in $base/logs" ;;
 after_render)  # internal: TASK MEM_FRACTION "OPTIONS" ALGO...: the expert videos, then the runs, one start time
   task=$2; mem=$3; options=$4; shift 4
   for algo in "$@"; do  # DrQ-v2 and the state-based expert learn from the task reward alone
@@ -123,7 +130,7 @@ watch)
     sleep "${LAIFO_WATCH_S:-55}"; bash "$0" collect "$out" > "$out/collect.txt" 2>&1 \
       || echo "collect failed (exit $?), watch goes on: $out/collect.txt says why"
     # the expert videos that `ratio` and `alone` render before their runs start count as running
-    pgrep -f "train.py .*$base/runs/|laifo_jax.experts render" > /dev/null \
+    pgrep -f "train.py .*$base/runs/|laifo_jax.ppo .*$base/runs/|laifo_jax.experts render" > /dev/null \
       || { echo "no train.py is running: watch stops (device time is not spent on nothing)"; break; }
   done
   tail -n 60 "$out/collect.txt" ;;
@@ -192,7 +199,7 @@ PLACE
   rm "$parts/SHA256"
   echo "$run: $n part(s) in $parts/1..$n; on the GPU, one call each: source $parts/K/place.sh" ;;
 stop)
-  pkill -9 -f "train.py --env" || true ;;
+  pkill -9 -f "train.py --env|laifo_jax.ppo --env" || true ;;
 *)
   awk 'NR > 1 && !/^#/ {exit} NR > 1' "$0"; exit 2 ;;  # the usage: the header above
 esac

@@ -130,6 +130,18 @@ def test_report_keeps_lanes_of_different_hyperparameters_apart(tmp_path):
     assert row.startswith("| hopper_stand | expert | - | 2 |")
 
 
+def test_report_keeps_ppo_experts_apart_from_ddpg_ones(tmp_path):
+    states = dict(observation="states", augment=False, frame_stack=1)
+    fake_run(tmp_path, "ddpg", "hopper_stand", "rl", [[0, 100]], **states)
+    fake_run(tmp_path, "ppo", "hopper_stand", "rl", [[0, 600]], **states)
+    path = tmp_path / "ppo" / "config.json"  # what laifo_jax.ppo's RunLog records
+    path.write_text(json.dumps({**json.loads(path.read_text()), "run_options": {"trainer": "ppo"}}))
+    rows = {line.split("|")[3].strip(): line for line in report.build(str(tmp_path)).splitlines()
+            if line.startswith("| hopper_stand | expert |")}
+    assert sorted(rows) == ["trainer=ddpg", "trainer=ppo"]
+    assert "| 600 +- 0.0 |" in rows["trainer=ppo"] and "| 100 +- 0.0 |" in rows["trainer=ddpg"]
+
+
 def test_report_names_the_setting_of_a_run_alone_on_its_card(tmp_path):
     # one run per card, at different learning rates: rows apart by card, and each names its lr
     states = dict(observation="states", augment=False, frame_stack=1)

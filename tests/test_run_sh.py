@@ -3,8 +3,8 @@ newest checkpoint and small files in parts, a few per call; `bring` joins them h
 `send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
 stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
 `ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered (and
-`alone` its one run); a `collect` neither fails nor packs half-written files while runs
-write, and a failed one does not end a `watch`."""
+`alone` its one run; `ppo` a PPO expert that `watch` waits for); a `collect` neither fails nor
+packs half-written files while runs write, and a failed one does not end a `watch`."""
 
 import contextlib
 import filecmp
@@ -186,3 +186,25 @@ def test_alone_renders_no_expert_videos_for_an_agent_that_needs_none(tmp_path):
     """DrQ-v2 learns from the task reward: on humanoid_walk, which ships no expert, it starts at once."""
     run, = python_calls(tmp_path, "alone humanoid_walk drqv2 -- --num-seeds 1", 1)
     assert run.startswith("0.85 train.py --env humanoid_walk --algo drqv2 --num-seeds 1"), run
+
+
+def test_ppo_starts_a_state_expert_that_watch_waits_for_and_collect_packs(tmp_path):
+    """`ppo TASK -- OPTIONS` starts laifo_jax.ppo alone on the card, in a run named like the DDPG
+    experts' (so `collect` packs its best policy), and `watch` counts it as running."""
+    run, = python_calls(tmp_path, "ppo humanoid_walk -- --num-worlds 1024", 1)
+    assert run.startswith("0.85 -m laifo_jax.ppo --env humanoid_walk --num-worlds 1024 --out-dir "), run
+    out_dir = run.split("--out-dir ")[1]
+    assert out_dir.startswith(f"{tmp_path}/runs/humanoid_walk_expert_gpu_"), out_dir
+    best = tmp_path / "runs" / os.path.basename(out_dir) / "policies" / "lane0_best.npz"
+    best.parent.mkdir(parents=True)
+    best.write_bytes(b"a policy")
+    ppo = subprocess.Popen(["bash", "-c", f'exec -a "python -m laifo_jax.ppo --env humanoid_walk --out-dir {out_dir}" '
+                                          "sleep 120"])
+    try:
+        out = sh(f"bash {RUN_SH} watch {tmp_path}/out 1", tmp_path)
+    finally:
+        ppo.kill()
+    assert "watch stops" not in out
+    listing = subprocess.run(["tar", "-tzf", str(tmp_path / "out" / "policies.tar.gz")], capture_output=True,
+                             text=True).stdout
+    assert f"{os.path.basename(out_dir)}/policies/lane0_best.npz" in listing
