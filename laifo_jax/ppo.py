@@ -9,7 +9,9 @@ videos, so for these tasks we trade that sample-hungry-but-cheap-per-step learne
 that feeds on thousands of worlds at once. The recipe is MuJoCo Playground's for its DM
 Control ports (Brax PPO): 2048 worlds, unrolls of 30 steps, discount 0.995, GAE 0.95,
 clip 0.3, entropy 1e-2, learning rate 1e-3, rewards x10, observations normalised by
-running statistics, each transition reused 16 times in minibatches of 30,720.
+running statistics, each transition reused 16 times in minibatches of 30,720. The networks
+are the expert's (2x256 ReLU MLPs for the policy and the value) where Brax's defaults are
+4x32 and 5x256 swish ones.
 
 The policy is the expert's `Actor` (tanh of an MLP) as the mean of a tanh-squashed
 Gaussian with a learned, state-independent std. The observation statistics are folded
@@ -302,6 +304,9 @@ def train(cfg: PPOConfig, out_dir: str, seed: int = 0, command: str = "", overwr
     lane0_best.npz. Returns the evaluation history."""
     from laifo_jax.loop import RunLog
 
+    # first, so that a run already in out_dir is refused before anything compiles
+    log = RunLog(out_dir, cfg.policy_config(), [{"seed": seed}], command, overwrite=overwrite,
+                 run_options={"trainer": "ppo", "ppo": dataclasses.asdict(cfg)})
     env = envs.make(cfg.task_name, cfg.num_worlds, render=False, episode_steps=cfg.episode_steps,
                     physics_impl=cfg.physics)
     eval_env = envs.make(cfg.task_name, cfg.num_eval_episodes, render=False, episode_steps=cfg.episode_steps,
@@ -310,8 +315,6 @@ def train(cfg: PPOConfig, out_dir: str, seed: int = 0, command: str = "", overwr
     state = jax.jit(init, static_argnums=(0, 1))(cfg, env, key)
     step = jax.jit(train_iteration, static_argnums=1, donate_argnums=0)
     run_eval = jax.jit(lambda actor, k: evaluate(cfg, eval_env, actor, k))
-    log = RunLog(out_dir, cfg.policy_config(), [{"seed": seed}], command, overwrite=overwrite,
-                 run_options={"trainer": "ppo", "ppo": dataclasses.asdict(cfg)})
     # the CSV's columns are fixed by its first row: the evaluation at step 0 logs NaN for each metric
     metric_names = sorted(jax.eval_shape(lambda s: train_iteration(s, env)[1], state))
     eval_key, best, history = jax.random.fold_in(key, 1 << 30), -np.inf, []

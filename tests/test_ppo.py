@@ -89,6 +89,10 @@ def test_tiny_run_logs_like_train_py_and_ships_as_an_expert(tmp_path):
     assert latest(obs).shape == (5, 1) and np.all(np.abs(np.asarray(latest(obs))) <= 1)
     info = experts.ship(str(out), episodes=2, out=str(tmp_path / "shipped.npz"), progress=lambda s: None)
     assert np.isfinite(info["expert_return_mean"])
+    before = (out / "metrics.csv").read_bytes()
+    with pytest.raises(FileExistsError, match="already holds a run"):  # and nothing of it is touched
+        ppo.train(cfg, str(out), progress=lambda s: None)
+    assert (out / "metrics.csv").read_bytes() == before
 
 
 def test_bad_settings_name_the_fix():
