@@ -44,12 +44,19 @@ def _write(path, encoder, actor, meta: dict) -> None:
     write_atomic(path, lambda f: np.savez_compressed(f, **arrays))
 
 
+def save_networks(path, config: Config, encoder, actor, obs_shape, action_dim: int, lane=None, **info) -> None:
+    """Write one policy's encoder and actor parameters, made under `config` (a trainer other
+    than the agent's, such as laifo_jax.ppo, saves through this)."""
+    meta = {"format_version": FORMAT_VERSION, "config": dataclasses.asdict(config),
+            "obs_shape": list(obs_shape), "action_dim": action_dim, "lane": lane,
+            "code_version": code_version(), **info}
+    _write(path, encoder, actor, meta)
+
+
 def save_policy(path, state: AgentState, obs_shape, lane=None, **info) -> None:
     """Write the encoder and actor of `state` (of lane `lane` when it is vmapped)."""
-    meta = {"format_version": FORMAT_VERSION, "config": dataclasses.asdict(state.config),
-            "obs_shape": list(obs_shape), "action_dim": state.action_dim, "lane": lane,
-            "code_version": code_version(), **info}
-    _write(path, _lane(state.encoder, lane), _lane(state.actor, lane), meta)
+    save_networks(path, state.config, _lane(state.encoder, lane), _lane(state.actor, lane), obs_shape,
+                  state.action_dim, lane=lane, **info)
 
 
 @dataclasses.dataclass

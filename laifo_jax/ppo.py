@@ -286,23 +286,13 @@ def evaluate(cfg: PPOConfig, eval_env: envs.Env, actor: dict, key: jax.Array) ->
     return total
 
 
-def _save(path: str, cfg: PPOConfig, actor: dict, obs_dim: int, action_dim: int, seed: int, **info) -> None:
-    from laifo_jax.policy import FORMAT_VERSION, Policy
-    from laifo_jax.provenance import code_version
-
-    meta = {"format_version": FORMAT_VERSION, "config": dataclasses.asdict(cfg.policy_config()),
-            "obs_shape": [obs_dim], "action_dim": action_dim, "lane": 0, "lane_info": {"seed": seed},
-            "trainer": "ppo", "code_version": code_version(), **info}
-    Policy(config=cfg.policy_config(), encoder={}, actor=jax.device_get(actor), obs_shape=(obs_dim,),
-           action_dim=action_dim, meta=meta).save(path)
-
-
 def train(cfg: PPOConfig, out_dir: str, seed: int = 0, command: str = "", overwrite: bool = False,
           progress=print) -> list[dict]:
     """Train, evaluate every `eval_every_steps` env steps (and at 0), log like train.py
     (metrics.csv, config.json, command.txt, tensorboard/) and keep policies/lane0_latest.npz and
     lane0_best.npz. Returns the evaluation history."""
     from laifo_jax.loop import RunLog
+    from laifo_jax.policy import save_networks
 
     # first, so that a run already in out_dir is refused before anything compiles
     log = RunLog(out_dir, cfg.policy_config(), [{"seed": seed}], command, overwrite=overwrite,
@@ -338,8 +328,9 @@ def train(cfg: PPOConfig, out_dir: str, seed: int = 0, command: str = "", overwr
                 names = ["latest"] + (["best"] if ret > best else [])
                 best = max(best, ret)
                 for name in names:
-                    _save(os.path.join(out_dir, "policies", f"lane0_{name}.npz"), cfg, actor, env.observation_size,
-                          env.action_size, seed, eval_return=ret, frames=frames)
+                    save_networks(os.path.join(out_dir, "policies", f"lane0_{name}.npz"), cfg.policy_config(), {},
+                                  actor, (env.observation_size,), env.action_size, lane=0, lane_info={"seed": seed},
+                                  trainer="ppo", eval_return=ret, frames=frames)
                 progress(f"env step {frames:>12,}/{cfg.num_env_steps:,}  {fps:9.0f} steps/s  eval return "
                          f"{ret:.1f} +- {returns.std():.1f}  ({now - last:.0f} s since the last)")
                 last = now
