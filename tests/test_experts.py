@@ -127,6 +127,9 @@ def test_table_has_every_paper_task_and_marks_what_is_shipped(shipped):
     dmc = load_policy(shipped / f"{TASK}.npz").meta["dm_control_return_mean"]
     assert f"| {mean:.1f} +-" in rows[TASK] and f"| {dmc:.1f} +-" in rows[TASK] and "| 881 |" in rows[TASK]
     assert ("done" if mean >= 0.9 * 881 else "short of 90%") in rows[TASK]
+    assert "| DDPG (`train.py --algo expert`) |" in rows[TASK]  # the fixture's run is train.py's
+    load_policy(shipped / f"{TASK}.npz").save(shipped / f"{TASK}.npz", train_command="python -m laifo_jax.ppo --task x")
+    assert "| PPO (`laifo_jax.ppo`) |" in experts.table(shipped)
 
 
 def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, tmp_path):
