@@ -54,8 +54,8 @@ class Task(abc.ABC):
     n_substeps: int
     camera: int = 0
     # Upper bounds for MuJoCo Warp's preallocated buffers: contacts per world (the
-    # contact buffer is shared by all worlds, naconmax = num_worlds * this) and
-    # constraint rows per world (njmax).
+    # contact buffer is shared by all worlds; Physics gives each world at least a slot
+    # per collidable geom pair as well) and constraint rows per world (njmax).
     contacts_per_world: int = 16
     constraints_per_world: int = 64
 
@@ -141,9 +141,15 @@ class Physics:
         self.model = task.model
         self.num_worlds = num_worlds
         self.impl = impl
-        self.naconmax = num_worlds * task.contacts_per_world
-        self.njmax = task.constraints_per_world
         self.mx = mjx.put_model(self.model, impl=impl)
+        # Warp's broadphase writes its candidate pairs into the contact buffer and drops
+        # those past naconmax, contacts with them: a slot per collidable geom pair in
+        # every world means none is ever dropped, however crowded one world gets (a
+        # LAIfO lane of one world shares its buffer with no other; a humanoid flailing
+        # at full actuation reached 34 candidate pairs in one world).
+        pairs = self.mx._impl.nxn_geom_pair_filtered.shape[0] if impl == "warp" else 0  # pylint: disable=protected-access
+        self.naconmax = num_worlds * max(task.contacts_per_world, pairs)
+        self.njmax = task.constraints_per_world
         self.world_group = num_worlds  # worlds one vmapped call of the physics steps at once
         if impl == "jax" and jax.default_backend() == "cpu":
             self.world_group = max(1, min(num_worlds, LAPACK_PARALLEL_FLOPS // self.model.nv ** 3))

@@ -239,3 +239,25 @@ def test_rendering_needs_warp_physics():
         envs.make("cartpole_swingup", 2, render=True, physics_impl="jax")
     with pytest.raises(ValueError, match="Physics impl must be one of"):
         core.Physics(envs.make_task("cartpole_swingup"), 2, "c")
+
+
+# A humanoid lying curled on the floor, from a rollout at full actuation (each actuator
+# +-1, held 20 steps) in one Warp world: 34 of its geom pairs pass the broadphase.
+CROWDED_HUMANOID_QPOS = [
+    -0.015, 0.060, 0.183, -0.378, 0.447, -0.607, -0.538, -0.800, -0.298, -0.637, -0.426, -1.055, -1.929, -2.802,
+    -0.882, 0.882, -0.328, 0.630, -2.129, -2.571, 0.881, 0.886, 0.996, -0.255, 0.831, 1.492, -0.663, 0.851]
+
+
+def test_warp_keeps_every_broadphase_pair_of_a_world_alone_in_its_buffer():
+    """A LAIfO lane steps one world, whose share of the contact buffer no other world
+    can make up for: Warp drops candidate pairs past naconmax, and the contacts they
+    would have made, with nothing but a printed warning."""
+    task = envs.make_task("humanoid_walk")
+    physics = core.Physics(task, 1, "warp")
+    qpos = jnp.asarray(CROWDED_HUMANOID_QPOS, jnp.float32)
+    qpos = qpos.at[3:7].set(qpos[3:7] / jnp.linalg.norm(qpos[3:7]))  # the quaternion, unit again after rounding
+    d = jax.jit(physics.forward)(physics.set_state(qpos[None]))
+    pairs = int(d._impl.ncollision[0])  # pylint: disable=protected-access
+    assert pairs > task.contacts_per_world  # as crowded as meant: more pairs than the task's contact bound
+    assert pairs <= physics.naconmax
+    assert not np.asarray(d._impl.overflow).any()  # pylint: disable=protected-access

@@ -190,7 +190,7 @@ def test_alone_renders_the_expert_videos_then_gives_the_card_to_one_run(tmp_path
 
 
 def test_alone_renders_no_expert_videos_for_an_agent_that_needs_none(tmp_path):
-    """DrQ-v2 learns from the task reward: on humanoid_walk, which ships no expert, it starts at once."""
+    """DrQ-v2 learns from the task reward alone: it starts at once, no expert videos rendered first."""
     run, = python_calls(tmp_path, "alone humanoid_walk drqv2 -- --num-seeds 1", 1)
     assert run.startswith("0.85 train.py --env humanoid_walk --algo drqv2 --num-seeds 1"), run
 
