@@ -293,6 +293,11 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         expert = expert_return(task)
         # GPU runs take minutes and CPU runs hours: on a log axis both can be read
         axes[1].set_xscale("log")
+        # 1, 2 and 5 of each decade, in plain numbers: matplotlib's own labels of a range
+        # under two decades (a GPU run of minutes) crowd into one another
+        axes[1].xaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+        axes[1].xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
+        axes[1].xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         if any(algo != "bc" for algo, _, _ in groups):  # 150k, not 150000 run into its neighbours
             axes[0].xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(sep=""))
         else:  # BC alone: it has no env frames to draw
