@@ -132,7 +132,13 @@ collect)
   mv "$out/runs.tar.gz.tmp" "$out/runs.tar.gz"
   best=$(cd "$base/runs" && { compgen -G "*_expert_gpu_*/policies/lane*_best.npz"; compgen -G "*_expert_gpu_*/shipped/*.npz"; } || true)
   [ -z "$best" ] || { (cd "$base/runs" && tar_gz "$out/policies.tar.gz.tmp" $best) && mv "$out/policies.tar.gz.tmp" "$out/policies.tar.gz"; }
-  for f in "$base"/logs/*.log; do echo "== $f"; grep -v '^WARNING\|^I0000\|^W0000' "$f" | tail -n 6 || true; done ;;
+  for f in "$base"/logs/*.log; do
+    echo "== $f"
+    # Warp prints a warning per overflowing step, which would fill the tail: a count instead
+    n=$(grep -c 'overflow - please increase' "$f" || true)
+    [ "$n" = 0 ] || echo "!! $n Warp overflow warnings: it dropped contacts or constraint rows (buffers: envs/core.py)"
+    grep -v '^WARNING\|^I0000\|^W0000\|overflow - please increase\|To disable the print warning' "$f" | tail -n 6 || true
+  done ;;
 watch)
   out=${2:?dir}; n=${3:?times}; mkdir -p "$out"
   for _ in $(seq "$n"); do

@@ -4,7 +4,8 @@ newest checkpoint and small files in parts, a few per call; `bring` joins them h
 stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
 `ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered (and
 `alone` its one run; `ppo` a PPO expert that `watch` waits for); a `collect` neither fails nor
-packs half-written files while runs write, and a failed one does not end a `watch`."""
+packs half-written files while runs write, counts Warp's overflow warnings in each log, and a
+failed one does not end a `watch`."""
 
 import contextlib
 import filecmp
@@ -229,3 +230,17 @@ def test_ppo_starts_a_state_expert_that_watch_waits_for_and_collect_packs(tmp_pa
     shutil.copy(RUN_SH, here / "results" / "run.sh")
     out = sh(f"bash results/run.sh ingest {tmp_path}/out", tmp_path, cwd=here)
     assert f"shipped there: /tmp/laifo_ingest/{name}/shipped/humanoid_walk.npz" in out, out
+
+
+def test_collect_counts_warp_overflow_warnings_and_keeps_them_out_of_the_tail(tmp_path):
+    """Warp reports a dropped contact only by printing, once per step: in a humanoid log they
+    filled five of the six tail lines collect showed, and were not counted."""
+    (tmp_path / "logs").mkdir()
+    warning = ("broadphase overflow - please increase nconmax beyond 32 or naconmax beyond 32\n"
+               "To disable the print warning: m.opt.warn_overflow &= ~mjw.OverflowType.BROADPHASE (or = 0 for all)\n")
+    (tmp_path / "logs" / "a.log").write_text("frame 10,000\n" + 3 * warning + "frame 20,000\n" + 2 * warning)
+    (tmp_path / "logs" / "b.log").write_text("frame 10,000\n")
+    out = sh(f"bash {RUN_SH} collect {tmp_path}/out", tmp_path)
+    a, b = out.split("== ")[1:]
+    assert "!! 5 Warp overflow warnings" in a and "frame 10,000\nframe 20,000" in a and "please increase" not in a
+    assert "!!" not in b
