@@ -242,7 +242,8 @@ def test_rendering_needs_warp_physics():
 
 
 # A humanoid lying curled on the floor, from a rollout at full actuation (each actuator
-# +-1, held 20 steps) in one Warp world: 34 of its geom pairs pass the broadphase.
+# +-1, held 20 steps) in one Warp world: 34 of its geom pairs passed the broadphase there,
+# 33 at these joint positions rounded to 3 decimals.
 CROWDED_HUMANOID_QPOS = [
     -0.015, 0.060, 0.183, -0.378, 0.447, -0.607, -0.538, -0.800, -0.298, -0.637, -0.426, -1.055, -1.929, -2.802,
     -0.882, 0.882, -0.328, 0.630, -2.129, -2.571, 0.881, 0.886, 0.996, -0.255, 0.831, 1.492, -0.663, 0.851]
