@@ -8,10 +8,10 @@
 #                                                          # both in the same minute, detached
 #   bash results/run.sh alone TASK ALGO [-- OPTIONS]       # the expert videos, then one run of ALGO with the
 #                                                          # card to itself (its seeds in one process), detached
-#   bash results/run.sh ppo TASK [-- OPTIONS]              # a PPO state expert (laifo_jax.ppo: the humanoids,
-#                                                          # whose DDPG expert takes GPU hours), alone, detached,
-#                                                          # then shipped there and its videos rendered (for
-#                                                          # `alone TASK laifo` after it)
+#   bash results/run.sh ppo TASK [TASK ...] [-- OPTIONS]   # PPO state experts (laifo_jax.ppo: the humanoids,
+#                                                          # whose DDPG expert takes GPU hours), one after
+#                                                          # another, each alone, detached, then shipped there
+#                                                          # and its videos rendered (for `alone TASK laifo`)
 #   bash results/run.sh collect DIR                        # small files of every run -> DIR/runs.tar.gz,
 #                                                          # experts' best policies -> DIR/policies.tar.gz
 #   bash results/run.sh watch DIR N                        # collect into DIR every minute, N times or until
@@ -103,11 +103,19 @@ alone)  # TASK ALGO [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 2 --replay-
   # the card to one process (its seeds mapped in it), 0.15 left for Warp and the CUDA context
   setsid nohup bash "$0" after_render "$task" 0.85 "$*" "$algo" > "$base/logs/alone_$task.log" 2>&1 < /dev/null &
   echo "started $task: expert videos, then $algo alone on the card; logs in $base/logs" ;;
-ppo)  # TASK [-- laifo_jax.ppo options]; named *_expert_gpu_* so that collect packs its best policy
-  task=${2:?task}; shift 2; [ "${1:-}" != "--" ] || shift; mkdir -p "$base/logs" "$base/runs"
-  setsid nohup bash "$0" ppo_ship "$task" "$base/runs/${task}_expert_gpu_$(date -u +%Y%m%d_%H%M)" "$@" \
-    > "$base/logs/${task}_ppo.log" 2>&1 < /dev/null &
-  echo "started $task: a PPO expert alone on the card, shipped and its videos rendered there once it ends; logs in $base/logs" ;;
+ppo)  # TASK [TASK ...] [-- laifo_jax.ppo options, for every task]: one after another, each alone on the card
+  tasks_and_options "${@:2}"; [ ${#tasks[@]} -gt 0 ] || { echo "ppo: name at least one task" >&2; exit 2; }
+  mkdir -p "$base/logs" "$base/runs"
+  setsid nohup bash "$0" ppo_each "$options" "${tasks[@]}" > "$base/logs/ppo.log" 2>&1 < /dev/null &
+  echo "started ${tasks[*]}: PPO experts one after another, each alone on the card, shipped and its videos" \
+    "rendered there once it ends; logs in $base/logs" ;;
+ppo_each)  # internal: "OPTIONS" TASK...; runs named *_expert_gpu_* so that collect packs their best policies.
+  # A task that fails does not stop the next one: its log says why.
+  options=$2; shift 2
+  for task in "$@"; do
+    bash "$0" ppo_ship "$task" "$base/runs/${task}_expert_gpu_$(date -u +%Y%m%d_%H%M)" $options \
+      > "$base/logs/${task}_ppo.log" 2>&1 < /dev/null || echo "$task: PPO, ship or render failed (exit $?)"
+  done ;;
 ppo_ship)  # internal: TASK RUN_DIR [options]. A run that ends (not one stopped) is shipped on this machine,
   # its 100 measuring episodes on the GPU, and its expert videos rendered at once, into experts/, where an
   # `alone TASK ALGO` after it finds them (the shipped file lies in this machine's copy of the tree, which a

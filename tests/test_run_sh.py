@@ -156,11 +156,11 @@ def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
         assert options in (tmp_path / name).read_text(), (name, (tmp_path / name).read_text())
 
 
-def python_calls(tmp_path, command, n):
+def python_calls(tmp_path, command, n, then=""):
     """The first `n` calls of `python` (a stand-in on PATH, which records its memory fraction and
-    arguments, in order) that the detached runs of a run.sh `command` make (with any other
-    stand-ins made before it)."""
-    path = stand_in(tmp_path, "python", 'echo "$XLA_PYTHON_CLIENT_MEM_FRACTION $@" >> "$LAIFO_RUNS/calls"')
+    arguments, in order, then runs the bash `then`) that the detached runs of a run.sh `command`
+    make (with any other stand-ins made before it)."""
+    path = stand_in(tmp_path, "python", f'echo "$XLA_PYTHON_CLIENT_MEM_FRACTION $@" >> "$LAIFO_RUNS/calls"\n{then}')
     sh(f"{path} bash {RUN_SH} {command}", tmp_path)
     calls = tmp_path / "calls"
     for _ in range(100):  # detached
@@ -197,11 +197,17 @@ def test_alone_renders_no_expert_videos_for_an_agent_that_needs_none(tmp_path):
 
 
 def test_ppo_starts_a_state_expert_that_watch_waits_for_and_collect_packs(tmp_path):
-    """`ppo TASK -- OPTIONS` starts laifo_jax.ppo alone on the card, in a run named like the DDPG
-    experts' (so `collect` packs its best policy), then ships it there and renders its videos; `watch`
-    counts it as running, and `collect` packs the file shipped there, which `ingest` points to."""
+    """`ppo TASK... -- OPTIONS` starts laifo_jax.ppo alone on the card for each task in turn, in a
+    run named like the DDPG experts' (so `collect` packs its best policy), then ships it there and
+    renders its videos, before the next task; `watch` counts it as running, and `collect` packs the file
+    shipped there, which `ingest` points to."""
     stand_in(tmp_path, "cp", "exit 0")  # the stand-in python ships nothing: the shipped file is made below
-    run, ship, render = python_calls(tmp_path, "ppo humanoid_walk -- --num-worlds 1024", 3)
+    calls = python_calls(tmp_path, "ppo humanoid_walk humanoid_run -- --num-worlds 1024", 6)
+    assert [c.split()[2:4] for c in calls] == [["laifo_jax.ppo", "--env"], ["laifo_jax.experts", "ship"],
+                                               ["laifo_jax.experts", "render"]] * 2, calls
+    assert calls[3].startswith("0.85 -m laifo_jax.ppo --env humanoid_run --num-worlds 1024 --out-dir "), calls
+    assert calls[5] == "0.5 -m laifo_jax.experts render humanoid_run", calls
+    run, ship, render = calls[:3]
     assert run.startswith("0.85 -m laifo_jax.ppo --env humanoid_walk --num-worlds 1024 --out-dir "), run
     out_dir = run.split("--out-dir ")[1]
     assert out_dir.startswith(f"{tmp_path}/runs/humanoid_walk_expert_gpu_"), out_dir
@@ -230,6 +236,24 @@ def test_ppo_starts_a_state_expert_that_watch_waits_for_and_collect_packs(tmp_pa
     shutil.copy(RUN_SH, here / "results" / "run.sh")
     out = sh(f"bash results/run.sh ingest {tmp_path}/out", tmp_path, cwd=here)
     assert f"shipped there: /tmp/laifo_ingest/{name}/shipped/humanoid_walk.npz" in out, out
+
+
+def test_ppo_goes_on_to_the_next_task_when_one_fails(tmp_path):
+    """A PPO run that fails (here humanoid_stand's) is neither shipped nor rendered, the log says so,
+    and the next task still gets its expert."""
+    stand_in(tmp_path, "cp", "exit 0")
+    calls = python_calls(tmp_path, "ppo humanoid_stand humanoid_run", 4,
+                         then='case "$*" in *"--env humanoid_stand"*) exit 3;; esac')
+    assert [c.split()[2:5] for c in calls] == [["laifo_jax.ppo", "--env", "humanoid_stand"],
+                                               ["laifo_jax.ppo", "--env", "humanoid_run"],
+                                               ["laifo_jax.experts", "ship", calls[1].split("--out-dir ")[1]],
+                                               ["laifo_jax.experts", "render", "humanoid_run"]], calls
+    for _ in range(100):  # the log line follows the failed call
+        log = (tmp_path / "logs" / "ppo.log").read_text()
+        if log:
+            break
+        time.sleep(0.1)
+    assert "humanoid_stand: PPO, ship or render failed (exit 3)" in log, log
 
 
 def test_collect_counts_warp_overflow_warnings_and_keeps_them_out_of_the_tail(tmp_path):
