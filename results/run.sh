@@ -163,7 +163,8 @@ watch)
 ingest)
   src=${2:?dir}; tmp=$(mktemp -d); tar -xzf "$src/runs.tar.gz" -C "$tmp"
   [ -f "$src/policies.tar.gz" ] && tar -xzf "$src/policies.tar.gz" -C "$tmp/runs"
-  ship=/tmp/laifo_ingest  # expert runs, whole enough for `experts ship` (the files_at copy is read-only)
+  # expert runs, whole enough for `experts ship` (the files_at copy is read-only); LAIFO_INGEST: the tests'
+  ship=${LAIFO_INGEST:-/tmp/laifo_ingest}
   for d in "$tmp"/runs/*/; do
     name=$(basename "$d"); [ -f "$d/metrics.csv" ] || continue
     mkdir -p "results/runs/$name"

@@ -20,7 +20,8 @@ RUN_SH = os.path.join(os.path.dirname(__file__), "..", "results", "run.sh")
 
 
 def sh(cmd, base, cwd=None):
-    env = {**os.environ, "LAIFO_RUNS": str(base), "LAIFO_WATCH_S": "1"}  # watch: a minute of 1 s
+    # watch: a minute of 1 s; ingest: the expert runs to ship under base, not in the machine's /tmp
+    env = {**os.environ, "LAIFO_RUNS": str(base), "LAIFO_WATCH_S": "1", "LAIFO_INGEST": f"{base}/ingest"}
     out = subprocess.run(["bash", "-c", cmd], env=env, cwd=cwd, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     return out.stdout
@@ -235,7 +236,7 @@ def test_ppo_starts_a_state_expert_that_watch_waits_for_and_collect_packs(tmp_pa
     (here / "results").mkdir()
     shutil.copy(RUN_SH, here / "results" / "run.sh")
     out = sh(f"bash results/run.sh ingest {tmp_path}/out", tmp_path, cwd=here)
-    assert f"shipped there: /tmp/laifo_ingest/{name}/shipped/humanoid_walk.npz" in out, out
+    assert f"shipped there: {tmp_path}/ingest/{name}/shipped/humanoid_walk.npz" in out, out
 
 
 def test_ppo_goes_on_to_the_next_task_when_one_fails(tmp_path):
