@@ -256,7 +256,7 @@ def table(policy_dir: pathlib.Path = SHIPPED_DIR) -> str:
         m = load_policy(path).meta
         mean = m["expert_return_mean"]
         pct = f"{100 * mean / paper:.0f}%" if paper else "-"
-        status = "done" if paper and mean >= _TARGET * paper else ("short of 90%" if paper else "done")
+        status = ("no paper value" if not paper else "done" if mean >= _TARGET * paper else "short of 90%")
         minutes = "-" if m.get("train_seconds") is None else f"{m['train_seconds'] / 60:.1f}"
         dmc = (f"{m['dm_control_return_mean']:.1f} +- {m['dm_control_return_std']:.1f}"
                if "dm_control_return_mean" in m else "-")
@@ -313,7 +313,8 @@ def main(argv=None):
                 "says whether DDPG (`train.py --algo expert`) or PPO (`laifo_jax.ppo`, for the humanoids) made it. "
                 "Its return is measured over 100 episodes of 1000 steps with the mean action, in our envs and "
                 "in dm_control's own (MuJoCo C, float64, dm_control's initial states). \"done\" means "
-                f"at least {_TARGET:.0%} of the paper's expert return. For scale: the reference repository "
+                f"at least {_TARGET:.0%} of the paper's expert return, which it gives for none of the humanoids "
+                "(\"no paper value\"). For scale: the reference repository "
                 "trains its experts (`train_expert.py`: DDPG with two hidden layers of 1024, batch 1024, one "
                 "update per step) for 1.1M steps on the 1M-frame tasks and 3.1M on the 3M-frame ones ("
                 + ", ".join(t for t in EXPERT_RETURNS if task_settings(t)["num_train_frames"] == 3_000_000)

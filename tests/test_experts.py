@@ -130,6 +130,9 @@ def test_table_has_every_paper_task_and_marks_what_is_shipped(shipped):
     assert "| DDPG (`train.py --algo expert`) |" in rows[TASK]  # the fixture's run is train.py's
     load_policy(shipped / f"{TASK}.npz").save(shipped / f"{TASK}.npz", train_command="python -m laifo_jax.ppo --task x")
     assert "| PPO (`laifo_jax.ppo`) |" in experts.table(shipped)
+    shutil.copy(shipped / f"{TASK}.npz", shipped / "humanoid_walk.npz")  # the paper gives no humanoid expert
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in experts.table(shipped).splitlines()[2:]}
+    assert "| - | - | no paper value |" in rows["humanoid_walk"], rows["humanoid_walk"]
 
 
 def test_missing_expert_data_is_rendered_from_the_shipped_expert_once(shipped, tmp_path):
