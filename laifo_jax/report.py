@@ -9,8 +9,9 @@ objective), card and setting, over every run of that task and algorithm, so seed
 from several runs; lanes that differ in a hyperparameter (a sweep's values, two runs'
 learning rates) are rows of their own, the setting column naming the values that differ
 among that task and algorithm's runs on any card. Writes
-`results/README.md` (final return mean +- std over lanes next to the paper's value,
-return normalised by the expert, frames and wall-clock to 75% of the expert return, card,
+`results/README.md` (final return mean +- std over lanes next to the paper's value, at the
+frames reached of the paper's budget, return normalised by the expert, frames and wall-clock to
+75% of the expert return, LAIfO's wall-clock to it over PatchAIL-W's, card,
 date, and the values the row ran with that differ from the paper's protocol for its task;
 `results/gaps.md`, the hand-written account of gaps investigated, if there is one;
 each run's exact commands below the table) and `results/plots/TASK.png` for the agents that
@@ -25,6 +26,7 @@ import argparse
 import collections
 import csv
 import dataclasses
+import datetime
 import json
 import os
 from typing import Optional
@@ -64,7 +66,7 @@ class Lane:
     returns: np.ndarray  # [evals]
     target_frames: int
     device: str
-    started: str
+    started: str  # ISO time the run started (config.json), "" for a run that does not say
     hparams: dict  # the run's config with the lane's swept values, less _NOT_SETTINGS
 
 
@@ -101,7 +103,7 @@ def read_run(run_dir: str) -> list[Lane]:
         frames, elapsed, returns = (np.asarray(c) for c in zip(*sorted(rows[i])))
         lanes.append(Lane(run=run_dir, task=config["task_name"], algo=algo_name(config, info), frames=frames,
                           elapsed_s=elapsed, returns=returns, target_frames=int(config[budget]),
-                          device=_devices(run), started=run.get("started", "")[:10],
+                          device=_devices(run), started=run.get("started", ""),
                           hparams={k: v for k, v in {**_DEFAULTS, **config, **trainer, **info}.items()
                                    if k not in _NOT_SETTINGS}))
     return lanes
@@ -213,14 +215,16 @@ def table(groups: dict[tuple, list[Lane]]) -> str:
                                                        key=lambda kv: (order.get(kv[0][0], 99), kv[0])):
         final = np.array([lane.returns[-1] for lane in group])
         last = sorted({int(lane.frames[-1]) for lane in group})
+        base = algo.replace("+reward", "")
+        paper = RESULTS.get(base, {}).get(task) if "+reward" not in algo else None
         target = max(lane.target_frames for lane in group)
+        if paper:  # compared with the paper at the paper's budget, whatever --frames the run was given
+            target = max(target, getattr(Config.for_task(task), "bc_steps" if algo == "bc" else "num_train_frames"))
         # lanes stopped at different frames (separate runs cut short): say so, not just the least
         frames = (f"{last[0]:,}" if len(last) == 1 else f"{last[0]:,}-{last[-1]:,}") + (
             "" if last[0] >= target else f" of {target:,} (cut short)")
         if algo == "bc":
             frames += " gradient steps"
-        base = algo.replace("+reward", "")
-        paper = RESULTS.get(base, {}).get(task) if "+reward" not in algo else None
         paper_s = f"{_fmt(paper[0])} +- {_fmt(paper[1])}" if paper else "-"
         gap = f"{(final.mean() - paper[0]) / paper[1]:+.1f}" if paper and paper[1] > 0 else "-"
         # an imitator against the expert it imitates; an expert against the paper's
@@ -232,7 +236,7 @@ def table(groups: dict[tuple, list[Lane]]) -> str:
             t75 = f"{reached[1] / 60:.1f}"
         else:
             f75, t75 = ("not reached" if expert else "-"), "-"
-        dates = ", ".join(sorted({lane.started for lane in group if lane.started}))
+        dates = ", ".join(sorted({lane.started[:10] for lane in group if lane.started}))
         lines.append(f"| {task} | {algo} | {setting or '-'} | {len(group)} | {frames} | {_fmt(final.mean())} +- {_fmt(final.std())} | "
                      f"{paper_s} | {TABLE_OF.get(base, '-') if paper else '-'} | {gap} | {norm} | {f75} | {t75} | "
                      f"{device} | {dates} | {departures(group)} |")
@@ -341,11 +345,13 @@ def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
     there, as in the table). Where only one got there, the other's time is more than its run's
     length, and the ratio is given as a bound. `groups`: the table's rows."""
     lines = ["## Wall-clock to 75% of the expert: LAIfO / PatchAIL-W", "",
-             "table_V-IfO's last column, measured on our runs of both on the same card "
-             "(`bash results/run.sh ratio TASK` starts the two together, once the expert videos are rendered).", "",
-             "| task | card | LAIfO: setting, lanes there, min | PatchAIL-W: setting, lanes there, min | ratio | paper "
-             "| not as in the paper |",
-             "|---|---|---|---|---|---|---|"]
+             "table_V-IfO's last column, measured on our runs of both on the same card, either side by side "
+             "(`bash results/run.sh ratio TASK` starts the two together, once the expert videos are rendered: each "
+             "slows the other) or each alone on the card (`bash results/run.sh alone TASK laifo patchail`, one "
+             "after the other).", "",
+             "| task | card | ran | LAIfO: setting, lanes there, min | PatchAIL-W: setting, lanes there, min | ratio "
+             "| paper | not as in the paper |",
+             "|---|---|---|---|---|---|---|---|"]
     pairs = [(k, group, o[3], other) for k, group in sorted(groups.items()) if k[1] == "laifo"
              for o, other in sorted(groups.items()) if o[:3] == (k[0], "patchail", k[2])]
     for (task, _, device, setting), laifo, patchail_setting, patchail in pairs:
@@ -366,11 +372,25 @@ def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
         # the settings' names are within each algorithm's runs; what both ran unlike the paper is what compares them
         ran = [departures(g) for g in (laifo, patchail)]
         ran = ran[0] if ran[0] == ran[1] else f"LAIfO: {ran[0]}; PatchAIL-W: {ran[1]}"
-        lines.append(f"| {task} | {device} | {cells[0]} | {cells[1]} | {ratio} | {'NA' if paper is None else paper} "
-                     f"| {ran} |")
+        lines.append(f"| {task} | {device} | {_shared_card(laifo, patchail)} | {cells[0]} | {cells[1]} | {ratio} "
+                     f"| {'NA' if paper is None else paper} | {ran} |")
     if not pairs:
-        lines.append("| no task has runs of both on one card yet | | | | | | |")
+        lines.append("| no task has runs of both on one card yet | | | | | | | |")
     return lines + [""]
+
+
+def _shared_card(laifo: list[Lane], patchail: list[Lane]) -> str:
+    """Whether the two algorithms' runs shared the card: a LAIfO lane and a PatchAIL-W lane that were
+    training at the same time (start + last evaluation's elapsed time) ran side by side. A resumed run
+    counts from its first start, its elapsed time without the gaps between leases."""
+    def spans(group):
+        return [(t, t + lane.elapsed_s[-1]) for lane in group if lane.started
+                for t in [datetime.datetime.fromisoformat(lane.started).timestamp()]]
+    a, b = spans(laifo), spans(patchail)
+    if not a or not b:
+        return "-"
+    overlaps = [s0 < e1 and s1 < e0 for s0, e0 in a for s1, e1 in b]
+    return "side by side" if all(overlaps) else "each alone" if not any(overlaps) else "partly side by side"
 
 
 def gaps_section(root: str) -> list[str]:

@@ -6,8 +6,11 @@
 #   bash results/run.sh ratio TASK [-- OPTIONS]            # LAIfO beside PatchAIL-W, for table_V-IfO's
 #                                                          # wall-clock ratio: the expert videos first, then
 #                                                          # both in the same minute, detached
-#   bash results/run.sh alone TASK ALGO [-- OPTIONS]       # the expert videos, then one run of ALGO with the
-#                                                          # card to itself (its seeds in one process), detached
+#   bash results/run.sh alone TASK ALGO [ALGO ...] [-- OPTIONS]  # the expert videos, then a run of each ALGO
+#                                                          # in turn, each with the card to itself (its seeds
+#                                                          # in one process), detached; a run that fails does
+#                                                          # not stop the next (`alone TASK laifo patchail --
+#                                                          # --frames 30000`: the ratio from runs each alone)
 #   bash results/run.sh ppo TASK [TASK ...] [-- OPTIONS]   # PPO state experts (laifo_jax.ppo: the humanoids,
 #                                                          # whose DDPG expert takes GPU hours), one after
 #                                                          # another, each alone, detached, then shipped there
@@ -96,13 +99,15 @@ ratio)  # TASK [-- OPTIONS], e.g. -- --seed 1 --num-worlds 2 --replay-capacity 4
   task=${2:?task}; shift 2; [ "${1:-}" != "--" ] || shift; mkdir -p "$base/logs"
   # the ratio is of times to 75% of the expert: neither run may spend its first minutes rendering
   # the videos, or be slowed by the other rendering them
-  setsid nohup bash "$0" after_render "$task" 0.3 "$*" laifo patchail > "$base/logs/ratio_$task.log" 2>&1 < /dev/null &
+  setsid nohup bash "$0" after_render "$task" 0.3 "$*" together laifo patchail > "$base/logs/ratio_$task.log" 2>&1 < /dev/null &
   echo "started $task: expert videos, then LAIfO and PatchAIL-W side by side; logs in $base/logs" ;;
-alone)  # TASK ALGO [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 2 --replay-capacity 400000
-  task=${2:?task}; algo=${3:?algo}; shift 3; [ "${1:-}" != "--" ] || shift; mkdir -p "$base/logs"
+alone)  # TASK ALGO [ALGO ...] [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 2 --replay-capacity 400000
+  task=${2:?task}; tasks_and_options "${@:3}"; algos=("${tasks[@]}")
+  [ ${#algos[@]} -gt 0 ] || { echo "alone: name at least one algo after the task" >&2; exit 2; }
+  mkdir -p "$base/logs"
   # the card to one process (its seeds mapped in it), 0.15 left for Warp and the CUDA context
-  setsid nohup bash "$0" after_render "$task" 0.85 "$*" "$algo" > "$base/logs/alone_$task.log" 2>&1 < /dev/null &
-  echo "started $task: expert videos, then $algo alone on the card; logs in $base/logs" ;;
+  setsid nohup bash "$0" after_render "$task" 0.85 "$options" in_turn "${algos[@]}" > "$base/logs/alone_$task.log" 2>&1 < /dev/null &
+  echo "started $task: expert videos, then ${algos[*]} one after another, each alone on the card; logs in $base/logs" ;;
 ppo)  # TASK [TASK ...] [-- laifo_jax.ppo options, for every task]: one after another, each alone on the card
   tasks_and_options "${@:2}"; [ ${#tasks[@]} -gt 0 ] || { echo "ppo: name at least one task" >&2; exit 2; }
   mkdir -p "$base/logs" "$base/runs"
@@ -125,14 +130,21 @@ ppo_ship)  # internal: TASK RUN_DIR [options]. A run that ends (not one stopped)
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.3 python -m laifo_jax.experts ship "$run" || exit $?
   mkdir -p "$run/shipped" && cp "laifo_jax/expert_policies/$task.npz" "$run/shipped/"
   XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task" ;;
-after_render)  # internal: TASK MEM_FRACTION "OPTIONS" ALGO...: the expert videos, then the runs, one start time
-  task=$2; mem=$3; options=$4; shift 4
+after_render)  # internal: TASK MEM_FRACTION "OPTIONS" together|in_turn ALGO...: the expert videos, then the
+  # runs, together under one start time or one after another, each under its own
+  task=$2; mem=$3; options=$4; mode=$5; shift 5
   for algo in "$@"; do  # DrQ-v2 and the state-based expert learn from the task reward alone
     case $algo in drqv2|expert) ;; *) XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task"; break ;; esac
   done
-  started=$(date -u +%Y%m%d_%H%M)
-  for algo in "$@"; do one "$task" "$algo" "$mem" "$started" $options & done
-  wait ;;
+  if [ "$mode" = together ]; then
+    started=$(date -u +%Y%m%d_%H%M)
+    for algo in "$@"; do one "$task" "$algo" "$mem" "$started" $options & done
+    wait
+  else
+    for algo in "$@"; do
+      one "$task" "$algo" "$mem" "$(date -u +%Y%m%d_%H%M)" $options || echo "$task $algo: failed (exit $?), its log says why"
+    done
+  fi ;;
 collect)
   out=${2:?dir}; mkdir -p "$out" "$base/runs" "$base/logs"  # runs/ appears only once a run has its expert videos
   # each archive under a temporary name, then renamed: a call killed mid-write keeps the last whole one

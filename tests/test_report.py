@@ -1,5 +1,6 @@
 """The results report, rebuilt from a tiny fake results folder written by the real RunLog."""
 
+import datetime
 import json
 
 import numpy as np
@@ -38,12 +39,14 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
     rows = {tuple(c.strip() for c in line.split("|")[1:3]): line for line in body.splitlines() if line.startswith("| c")}
     laifo = rows[("cartpole_swingup", "laifo")]
     final = np.array([860, 880, 400])
-    assert f"| 3 | 1,000 | {final.mean():.0f} +- {final.std():.0f} | 873 +- 3.6 | table_V-IfO |" in laifo
+    # a row with a paper value is measured against the paper's budget (1M), whatever --frames said
+    assert (f"| 3 | 1,000 of 1,000,000 (cut short) | {final.mean():.0f} +- {final.std():.0f} | 873 +- 3.6 "
+            "| table_V-IfO |") in laifo
     # vs paper in paper stds; normalised by the paper's 881 (the fixture ships no cartpole expert)
     assert f"| table_V-IfO | {(final.mean() - 873) / 3.6:+.1f} | {final.mean() / 881:.2f} |" in laifo
     # 75% of 881 = 660.75: lane 1 at frame 500 (1 min), lane 2 at frame 1000 (2 min), lane 3 never
     assert "| 750 (2/3 lanes) | 1.5 |" in laifo
-    assert "1,000 of 3,000 (cut short)" in rows[("cartpole_swingup", "lail")]
+    assert "1,000 of 1,000,000 (cut short)" in rows[("cartpole_swingup", "lail")]
     assert "not reached" in rows[("cartpole_swingup", "lail")]
     assert "971 +- 3.9" in rows[("cup_catch", "dacfo")] and "859 +- 143" in rows[("cup_catch", "dacfo_no_gp")]
     # a figure per task and observation: cup_catch's only run is on states
@@ -53,6 +56,17 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
     assert "![cup_catch_states](plots/cup_catch_states.png)" in body
     assert "- `a`: `python train.py ...`" in body  # each run with its command
     assert (tmp_path / "README.md").read_text() == body
+
+
+def test_a_row_without_a_paper_value_falls_short_of_its_own_budget(tmp_path):
+    fake_run(tmp_path, "e", "cartpole_swingup", "rl", [[0, 100, 200]], frames=3000, observation="states",
+             augment=False, frame_stack=1)
+    fake_run(tmp_path, "f", "walker_walk", "rl", [[0, 100, 200]], observation="states", augment=False,
+             frame_stack=1)
+    rows = {line.split("|")[1].strip(): line for line in report.build(str(tmp_path)).splitlines()
+            if "| expert |" in line}
+    assert "| 1,000 of 3,000 (cut short) |" in rows["cartpole_swingup"]
+    assert "| 1,000 |" in rows["walker_walk"]  # the state expert's whole budget: 1,000 frames
 
 
 def test_report_lists_a_resumed_runs_commands_and_each_card_it_ran_on(tmp_path):
@@ -88,7 +102,7 @@ def test_report_shows_the_range_of_frames_where_runs_stopped_apart(tmp_path):
     fake_run(tmp_path, "b", "cup_catch", "lail", [[0, 500]], lane_info=[{"seed": 1}], frames=4000,
              observation="states", augment=False, frame_stack=1)
     row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | dac |"))
-    assert "| 2 | 500-1,500 of 4,000 (cut short) | 725 +- 225 |" in row  # each lane at its own last evaluation
+    assert "| 2 | 500-1,500 of 1,000,000 (cut short) | 725 +- 225 |" in row  # each lane at its own last evaluation
     lanes = report.read_run(str(tmp_path / "a")) + report.read_run(str(tmp_path / "b"))
     (tail_frames, tail_returns), = report._tails(lanes, "frames")  # the plot draws seed 0 past seed 1's end
     np.testing.assert_array_equal(tail_frames, [500, 1000, 1500])
@@ -106,7 +120,7 @@ def test_report_keeps_lanes_of_different_cards_apart(tmp_path):
     assert len(rows) == 2
     gpu, = (r for r in rows if "GPU: NVIDIA H200" in r)
     cpu, = (r for r in rows if r is not gpu)
-    assert "| 2 | 500 of 1,000 (cut short) | 750 +- 50.0 |" in gpu and "| 1 | 500 of 1,000 (cut short) | 300 +- 0.0 |" in cpu
+    assert "| 2 | 500 of 1,000,000 (cut short) | 750 +- 50.0 |" in gpu and "| 1 | 500 of 1,000,000 (cut short) | 300 +- 0.0 |" in cpu
 
 
 def test_report_keeps_lanes_of_different_hyperparameters_apart(tmp_path):
@@ -193,20 +207,39 @@ def test_report_gives_the_wallclock_ratio_of_laifo_to_patchail(tmp_path, monkeyp
     fake_run(tmp_path, "lw", "walker_walk", "laifo", [[0, 100, 900]])
     fake_run(tmp_path, "pw", "walker_walk", "patchail", [[0, 100, 200, 300]], num_worlds=2)
     fake_run(tmp_path, "lc", "cheetah_run", "laifo", [[0, 800]])
+    # walker_walk's PatchAIL-W started an hour after its LAIfO (2 min long) began: each had the card alone
+    path = tmp_path / "pw" / "config.json"
+    run = json.loads(path.read_text())
+    started = datetime.datetime.fromisoformat(run["started"]) + datetime.timedelta(hours=1)
+    path.write_text(json.dumps({**run, "started": started.isoformat(timespec="seconds")}))
     body = report.build(str(tmp_path))
     section = body[body.index("## Wall-clock to 75%"):body.index("## Learning curves")]
     rows = {line.split("|")[1].strip(): line for line in section.splitlines() if line.startswith("| ")}
-    assert "| -, 1/1, 1.0 | -, 2/2, 3.0 | 0.33 | 0.69 | - |" in rows["cup_catch"]
+    assert "| side by side | -, 1/1, 1.0 | -, 2/2, 3.0 | 0.33 | 0.69 | - |" in rows["cup_catch"]
     # what each side ran unlike the paper, where the two differ
-    assert ("| -, 1/1, 2.0 | -, 0/1, not reached | < 0.67 | 0.15 | LAIfO: -; PatchAIL-W: num_worlds 2 (paper 1) |"
-            in rows["walker_walk"])
+    assert ("| each alone | -, 1/1, 2.0 | -, 0/1, not reached | < 0.67 | 0.15 "
+            "| LAIfO: -; PatchAIL-W: num_worlds 2 (paper 1) |") in rows["walker_walk"]
     assert "cheetah_run" not in rows
+
+
+def test_the_ratio_says_when_only_some_runs_shared_the_card(tmp_path):
+    fake_run(tmp_path, "l0", "cup_catch", "laifo", [[0, 800, 900]])
+    fake_run(tmp_path, "l1", "cup_catch", "laifo", [[0, 800, 900]], lane_info=[{"seed": 1}])
+    fake_run(tmp_path, "p", "cup_catch", "patchail", [[0, 100, 800]])
+    path = tmp_path / "l1" / "config.json"  # seed 1 ran a day later, alone
+    run = json.loads(path.read_text())
+    later = datetime.datetime.fromisoformat(run["started"]) + datetime.timedelta(days=1)
+    path.write_text(json.dumps({**run, "started": later.isoformat(timespec="seconds")}))
+    laifo, l1, patchail = (report.read_run(str(tmp_path / name)) for name in ("l0", "l1", "p"))
+    assert report._shared_card(laifo, patchail) == "side by side"
+    assert report._shared_card(l1, patchail) == "each alone"
+    assert report._shared_card(laifo + l1, patchail) == "partly side by side"
 
 
 def test_report_counts_bc_in_gradient_steps(tmp_path):
     fake_run(tmp_path, "bc", "cup_catch", "bc", [[0, 500, 900]], bc_steps=1000)  # evaluated at steps 0, 500, 1000
     row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | bc |"))
-    assert "| 1 | 1,000 gradient steps | 900 +- 0.0 |" in row
+    assert "| 1 | 1,000 of 10,000 (cut short) gradient steps | 900 +- 0.0 |" in row  # the paper: 1e4 steps
 
 
 def test_report_pools_bc_runs_that_differ_only_where_bc_never_reads(tmp_path):
@@ -217,7 +250,7 @@ def test_report_pools_bc_runs_that_differ_only_where_bc_never_reads(tmp_path):
     rows = {line.split("|")[3].strip(): line for line in report.build(str(tmp_path)).splitlines()
             if line.startswith("| cup_catch | bc |")}
     assert sorted(rows) == ["bc_augment=False", "bc_augment=True"]
-    assert "| 2 | 500 gradient steps | 800 +- 100 |" in rows["bc_augment=False"]
+    assert "| 2 | 500 of 10,000 (cut short) gradient steps | 800 +- 100 |" in rows["bc_augment=False"]
 
 
 def test_report_survives_a_row_cut_off_by_a_killed_run(tmp_path):

@@ -3,7 +3,7 @@ newest checkpoint and small files in parts, a few per call; `bring` joins them h
 `send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
 stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
 `ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered (and
-`alone` its one run; `ppo` a PPO expert that `watch` waits for); a `collect` neither fails nor
+`alone` its runs one after another; `ppo` a PPO expert that `watch` waits for); a `collect` neither fails nor
 packs half-written files while runs write, counts Warp's overflow warnings in each log, and a
 failed one does not end a `watch`."""
 
@@ -189,6 +189,31 @@ def test_alone_renders_the_expert_videos_then_gives_the_card_to_one_run(tmp_path
     render, run = python_calls(tmp_path, "alone cup_catch lail -- --num-seeds 3 --num-worlds 2", 2)
     assert render == "0.5 -m laifo_jax.experts render cup_catch"
     assert run.startswith("0.85 train.py --env cup_catch --algo lail --num-seeds 3 --num-worlds 2 --device gpu"), run
+
+
+def test_alone_runs_several_algos_one_after_another_each_with_the_options(tmp_path):
+    """`alone TASK ALGO ALGO -- OPTIONS` (the wall-clock ratio from runs each alone on the card): the
+    expert videos once, then each run starts only after the one before it has ended, even one that
+    failed; the stand-in for train.py logs its end, and LAIfO's fails."""
+    calls = python_calls(tmp_path, "alone cartpole_balance laifo patchail -- --frames 30000", 6,
+                         then='sleep 0.3; echo "end $5" >> "$LAIFO_RUNS/calls"; [ "$5" != laifo ]')
+    render, render_end, laifo, laifo_end, patchail, patchail_end = calls
+    assert render == "0.5 -m laifo_jax.experts render cartpole_balance" and render_end == "end "
+    assert laifo.startswith("0.85 train.py --env cartpole_balance --algo laifo --frames 30000 --device gpu"), laifo
+    assert patchail.startswith("0.85 train.py --env cartpole_balance --algo patchail --frames 30000"), patchail
+    assert (laifo_end, patchail_end) == ("end laifo", "end patchail")
+    for _ in range(100):  # the failure is reported in the detached chain's log
+        log = tmp_path / "logs" / "alone_cartpole_balance.log"
+        if log.exists() and "failed" in log.read_text():
+            break
+        time.sleep(0.1)
+    assert "cartpole_balance laifo: failed (exit 1)" in log.read_text()
+
+
+def test_alone_needs_an_algo(tmp_path):
+    out = subprocess.run(["bash", RUN_SH, "alone", "cup_catch", "--", "--num-seeds", "3"],
+                         env={**os.environ, "LAIFO_RUNS": str(tmp_path)}, capture_output=True, text=True)
+    assert out.returncode == 2 and "name at least one algo" in out.stderr, out.stderr
 
 
 def test_alone_renders_no_expert_videos_for_an_agent_that_needs_none(tmp_path):
