@@ -104,6 +104,10 @@ ratio)  # TASK [-- OPTIONS], e.g. -- --seed 1 --num-worlds 2 --replay-capacity 4
 alone)  # TASK ALGO [ALGO ...] [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 2 --replay-capacity 400000
   task=${2:?task}; tasks_and_options "${@:3}"; algos=("${tasks[@]}")
   [ ${#algos[@]} -gt 0 ] || { echo "alone: name at least one algo after the task" >&2; exit 2; }
+  for algo in "${algos[@]}"; do  # options without the -- before them would run as algos
+    case $algo in -*) echo "alone: '$algo' is not an algo; train.py's options go after --:" \
+      "alone TASK ALGO [ALGO ...] -- OPTIONS" >&2; exit 2 ;; esac
+  done
   mkdir -p "$base/logs"
   # the card to one process (its seeds mapped in it), 0.15 left for Warp and the CUDA context
   setsid nohup bash "$0" after_render "$task" 0.85 "$options" in_turn "${algos[@]}" > "$base/logs/alone_$task.log" 2>&1 < /dev/null &

@@ -210,10 +210,15 @@ def test_alone_runs_several_algos_one_after_another_each_with_the_options(tmp_pa
     assert "cartpole_balance laifo: failed (exit 1)" in log.read_text()
 
 
-def test_alone_needs_an_algo(tmp_path):
-    out = subprocess.run(["bash", RUN_SH, "alone", "cup_catch", "--", "--num-seeds", "3"],
-                         env={**os.environ, "LAIFO_RUNS": str(tmp_path)}, capture_output=True, text=True)
+def test_alone_needs_an_algo_and_the_options_after_a_double_dash(tmp_path):
+    def alone(*args):
+        return subprocess.run(["bash", RUN_SH, "alone", "cup_catch", *args], env={**os.environ, "LAIFO_RUNS": str(tmp_path)},
+                              capture_output=True, text=True)
+    out = alone("--", "--num-seeds", "3")
     assert out.returncode == 2 and "name at least one algo" in out.stderr, out.stderr
+    out = alone("lail", "--num-seeds", "3")  # nothing started: the options would have run as algos
+    assert out.returncode == 2 and "'--num-seeds' is not an algo; train.py's options go after --" in out.stderr, out.stderr
+    assert not (tmp_path / "logs" / "alone_cup_catch.log").exists()
 
 
 def test_alone_renders_no_expert_videos_for_an_agent_that_needs_none(tmp_path):
