@@ -70,6 +70,11 @@ class Lane:
     hparams: dict  # the run's config with the lane's swept values, less _NOT_SETTINGS
 
 
+def _budget_field(algo: str) -> str:
+    """The Config field that is a run's budget: BC logs gradient steps as frames."""
+    return "bc_steps" if algo == "bc" else "num_train_frames"
+
+
 def algo_name(config: dict, lane: dict) -> str:
     """train.py's --algo name of a lane, from its run's config and its swept values."""
     name = run_algo_name(config["algo"], config.get("observation", "pixels"))
@@ -92,7 +97,7 @@ def read_run(run_dir: str) -> list[Lane]:
                 rows[int(row["lane"])].append((int(row["frame"]), float(row["elapsed_s"]), float(row["eval_return"])))
             except (KeyError, TypeError, ValueError):
                 continue  # a row cut off by a killed run
-    budget = "bc_steps" if config["algo"] == "bc" else "num_train_frames"  # BC logs gradient steps as frames
+    budget = _budget_field(config["algo"])
     # state experts come from DDPG (train.py --algo expert) or PPO (laifo_jax.ppo): a row each
     trainer = {"trainer": run.get("run_options", {}).get("trainer", "ddpg")} if (
         config["algo"] == "rl" and config.get("observation") == "states") else {}
@@ -219,7 +224,7 @@ def table(groups: dict[tuple, list[Lane]]) -> str:
         paper = RESULTS.get(base, {}).get(task) if "+reward" not in algo else None
         target = max(lane.target_frames for lane in group)
         if paper:  # compared with the paper at the paper's budget, whatever --frames the run was given
-            target = max(target, getattr(Config.for_task(task), "bc_steps" if algo == "bc" else "num_train_frames"))
+            target = max(target, getattr(Config.for_task(task), _budget_field(algo)))
         # lanes stopped at different frames (separate runs cut short): say so, not just the least
         frames = (f"{last[0]:,}" if len(last) == 1 else f"{last[0]:,}-{last[-1]:,}") + (
             "" if last[0] >= target else f" of {target:,} (cut short)")
@@ -383,10 +388,10 @@ def _shared_card(laifo: list[Lane], patchail: list[Lane]) -> str:
     """Whether the two algorithms' runs shared the card: a LAIfO lane and a PatchAIL-W lane that were
     training at the same time (start + last evaluation's elapsed time) ran side by side. A resumed run
     counts from its first start, its elapsed time without the gaps between leases."""
-    def spans(group):
-        return [(t, t + lane.elapsed_s[-1]) for lane in group if lane.started
-                for t in [datetime.datetime.fromisoformat(lane.started).timestamp()]]
-    a, b = spans(laifo), spans(patchail)
+    def span(lane):
+        start = datetime.datetime.fromisoformat(lane.started).timestamp()
+        return start, start + lane.elapsed_s[-1]
+    a, b = ([span(lane) for lane in group if lane.started] for group in (laifo, patchail))
     if not a or not b:
         return "-"
     overlaps = [s0 < e1 and s1 < e0 for s0, e0 in a for s1, e1 in b]
