@@ -10,7 +10,8 @@ The same loop trains on the envs' flat states (identity encoder, no augmentation
 `--algo drqv2` is DrQ-v2 (the task reward from pixels, no expert data), and
 `--task-reward` adds the task reward to LAIfO's imitation reward (RL + V-IfO).
 `--algo bc` clones the expert's actions offline (`--bc-steps`, 1e4), evaluated the same way;
-its metrics.csv counts gradient steps in the frame column. `--algo patchail` is PatchAIL-W
+its metrics.csv counts gradient steps in the frame column; `--algo bc_states` clones them from
+the flat states (an ablation: is a gap BC's, or the pixels'?). `--algo patchail` is PatchAIL-W
 (imitation on pixel pairs with a patch discriminator), the paper's V-IfO baseline.
 
 Every lane (a seed, or a seed x swept value) trains in one process and one compiled

@@ -24,7 +24,8 @@ NEEDS_EXPERT_ACTIONS = ("lail", "bc")
 # The algorithm names of train.py's --algo -> (Config.algo, Config.observation).
 RUN_ALGOS = {"laifo": ("laifo", "pixels"), "lail": ("lail", "pixels"),
              "dacfo": ("laifo", "states"), "dac": ("lail", "states"), "expert": ("rl", "states"),
-             "drqv2": ("rl", "pixels"), "bc": ("bc", "pixels"), "patchail": ("patchail", "pixels")}
+             "drqv2": ("rl", "pixels"), "bc": ("bc", "pixels"), "bc_states": ("bc", "states"),
+             "patchail": ("patchail", "pixels")}
 
 
 def run_algo_name(algo: str, observation: str) -> str:
@@ -199,9 +200,9 @@ class Config:
         if w % ue and ue % w:
             fail("num_worlds", f"a multiple or a divisor of update_every={ue} (so that updates "
                  "stay one per update_every frames)", f"pass num_worlds={ue * max(w // ue, 1)}")
-        if self.observation == "states" and self.algo in ("bc", "patchail"):
-            fail("algo", "'laifo', 'lail' or 'rl' with observation='states' (BC and PatchAIL are "
-                 "pixel baselines)", "pass observation='pixels'")
+        if self.observation == "states" and self.algo == "patchail":
+            fail("algo", "'laifo', 'lail', 'rl' or 'bc' with observation='states' (PatchAIL's "
+                 "discriminator sees pixel patches)", "pass observation='pixels'")
         if self.observation == "states" and (self.augment or self.frame_stack != 1):
             fail("observation", "'pixels' when augment=True or frame_stack > 1 (shifts and stacks are "
                  "for frames)", "pass augment=False and frame_stack=1 with observation='states'")

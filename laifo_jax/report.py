@@ -33,7 +33,7 @@ from typing import Optional
 
 import numpy as np
 
-from laifo_jax.config import TASKS, Config, run_algo_name
+from laifo_jax.config import RUN_ALGOS, TASKS, Config, run_algo_name
 from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF, WALLCLOCK_RATIO_LAIFO_PATCHAIL
 
 _THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's return
@@ -70,9 +70,15 @@ class Lane:
     hparams: dict  # the run's config with the lane's swept values, less _NOT_SETTINGS
 
 
+def _is_bc(algo: str) -> bool:
+    """Whether `algo` (a Config.algo or a train.py --algo name) is BC, on frames or on states:
+    offline, its logged frames are gradient steps."""
+    return RUN_ALGOS.get(algo, (algo,))[0] == "bc"
+
+
 def _budget_field(algo: str) -> str:
     """The Config field that is a run's budget: BC logs gradient steps as frames."""
-    return "bc_steps" if algo == "bc" else "num_train_frames"
+    return "bc_steps" if _is_bc(algo) else "num_train_frames"
 
 
 def algo_name(config: dict, lane: dict) -> str:
@@ -175,7 +181,7 @@ def grouped(lanes: list[Lane], key, split=lambda lane: ()) -> dict[tuple, list[L
     out = collections.defaultdict(list)
     for k, group in by_key.items():
         shared = set.intersection(*(set(lane.hparams) for lane in group))
-        if all(lane.algo == "bc" for lane in group):
+        if all(_is_bc(lane.algo) for lane in group):
             shared &= _READ_BY_BC
         varied = sorted(f for f in shared if len({json.dumps(lane.hparams[f]) for lane in group}) > 1)
         for lane in group:
@@ -196,7 +202,7 @@ def departures(group: list[Lane]) -> str:
     first = group[0].hparams
     make = Config.for_states if first["observation"] == "states" else Config.for_task
     paper = dataclasses.asdict(make(group[0].task, **{f: first[f] for f in ("algo", "task_reward", "grad_penalty", "physics")}))
-    fields = _READ_BY_BC if group[0].algo == "bc" else set(paper) - _NOT_DEPARTURES
+    fields = _READ_BY_BC if _is_bc(group[0].algo) else set(paper) - _NOT_DEPARTURES
     out = [f"{f} {_value(first[f])} (paper {_value(paper[f])})" for f in sorted(fields) if first[f] != paper[f]]
     return ", ".join(out) or "-"
 
@@ -228,7 +234,7 @@ def table(groups: dict[tuple, list[Lane]]) -> str:
         # lanes stopped at different frames (separate runs cut short): say so, not just the least
         frames = (f"{last[0]:,}" if len(last) == 1 else f"{last[0]:,}-{last[-1]:,}") + (
             "" if last[0] >= target else f" of {target:,} (cut short)")
-        if algo == "bc":
+        if _is_bc(algo):
             frames += " gradient steps"
         paper_s = f"{_fmt(paper[0])} +- {_fmt(paper[1])}" if paper else "-"
         gap = f"{(final.mean() - paper[0]) / paper[1]:+.1f}" if paper and paper[1] > 0 else "-"
@@ -290,7 +296,7 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
             axes[1].fill_between(xs / 60.0, lo, hi, color=line.get_color(), alpha=0.2)
             for tail_x, tail_y in _tails(group, "elapsed_s"):
                 axes[1].plot(tail_x / 60.0, tail_y, color=line.get_color(), lw=0.8, alpha=0.6)
-            if algo == "bc":  # offline: its x is gradient steps, not frames, so only its last return shows
+            if _is_bc(algo):  # offline: its x is gradient steps, not frames, so only its last return shows
                 axes[0].axhline(mean[-1], color=line.get_color(), ls="-.", lw=1.5,
                                 label=f"{label}: last eval, offline (no env frames)")
                 continue
@@ -307,7 +313,7 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         axes[1].xaxis.set_major_locator(matplotlib.ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
         axes[1].xaxis.set_major_formatter(matplotlib.ticker.FuncFormatter(lambda x, _: f"{x:g}"))
         axes[1].xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-        if any(algo != "bc" for algo, _, _ in groups):  # 150k, not 150000 run into its neighbours
+        if any(not _is_bc(algo) for algo, _, _ in groups):  # 150k, not 150000 run into its neighbours
             axes[0].xaxis.set_major_formatter(matplotlib.ticker.EngFormatter(sep=""))
         else:  # BC alone: it has no env frames to draw
             axes[0].set_xticks([])

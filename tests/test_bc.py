@@ -13,6 +13,7 @@ from laifo_jax import agent as agent_lib
 from laifo_jax import bc, loop
 from laifo_jax.augment import random_shift
 from laifo_jax.config import Config
+from laifo_jax.policy import load_policy
 from laifo_jax.replay import ExpertTransition
 from tests.test_train import TASK, TINY, expert_file  # noqa: F401  (fixture)
 
@@ -120,3 +121,31 @@ def test_tiny_bc_run_through_train_py(tmp_path, expert_file):  # noqa: F811
     assert len(last) == 2 and all(np.isfinite(float(r[name])) for r in last
                                   for name in ("bc_loss", "action_mse", "eval_return"))
     assert (out / "policies" / "lane1_latest.npz").exists()
+
+
+def test_bc_on_states_clones_from_the_flat_states():
+    # --algo bc_states: the identity encoder, so only the actor learns, from states, not stacks.
+    cfg = Config.for_states(TASK, algo="bc", hidden_dim=32, batch_size=8, lr=1e-3)
+    state = agent_lib.init(cfg, jax.random.key(0), (5,), A)
+    k1, k2 = jax.random.split(jax.random.key(1))
+    batch = ExpertTransition(obs=jax.random.normal(k1, (8, 5)), next_obs=None,
+                             action=jax.random.uniform(k2, (8, A), minval=-0.8, maxval=0.8))
+    step = jax.jit(bc.bc_step)
+    mse = []
+    for i in range(100):
+        state, m = step(state, batch, jax.random.key(i))
+        mse.append(float(m["action_mse"]))
+    assert np.mean(mse[-5:]) < 0.5 * np.mean(mse[:5])
+    with pytest.raises(ValueError, match="PatchAIL's discriminator sees pixel patches"):
+        Config.for_states(TASK, algo="patchail")
+
+
+def test_tiny_bc_on_states_run_through_train_py(tmp_path, expert_file):  # noqa: F811
+    out = tmp_path / "bc_states"
+    train.main(["--env", TASK, "--algo", "bc_states", "--physics", "jax", "--bc-steps", "10",
+                "--expert", str(expert_file), "--out-dir", str(out), *TINY])
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    assert sorted({int(r["frame"]) for r in rows}) == list(range(0, 11))
+    assert all(np.isfinite(float(r["eval_return"])) for r in rows)
+    policy = load_policy(out / "policies" / "lane0_latest.npz")
+    assert policy.meta["obs_shape"] == [5]  # cartpole's flat state, not a frame stack

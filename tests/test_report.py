@@ -242,6 +242,14 @@ def test_report_counts_bc_in_gradient_steps(tmp_path):
     assert "| 1 | 1,000 of 10,000 (cut short) gradient steps | 900 +- 0.0 |" in row  # the paper: 1e4 steps
 
 
+def test_report_counts_bc_on_states_in_gradient_steps_with_no_paper_value(tmp_path):
+    # --algo bc_states is an ablation: its own row, in steps, never against the paper's pixel BC
+    fake_run(tmp_path, "bc", "cup_catch", "bc", [[0, 500, 900]], bc_steps=1000, observation="states",
+             augment=False, frame_stack=1)
+    row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | bc"))
+    assert row.startswith("| cup_catch | bc_states | - | 1 | 1,000 gradient steps | 900 +- 0.0 | - | - | - |")
+
+
 def test_report_pools_bc_runs_that_differ_only_where_bc_never_reads(tmp_path):
     # BC has no replay: runs with other replay sizes are seeds of one setting; random shifts are not
     fake_run(tmp_path, "a", "cup_catch", "bc", [[0, 900]], bc_steps=500, replay_capacity=100_000)
