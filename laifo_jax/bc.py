@@ -9,6 +9,8 @@ N(mu(z), 0.1^2), for `Config.bc_steps` (1e4) gradient steps at batch `batch_size
 the trained actor acts with its mean. The stacks are not augmented: PatchAIL's BC replaces its
 random shift by the identity (`Config.augment` does not apply to BC). `Config.bc_augment`
 shifts them as the other algos do (pad `aug_pad`), an ablation: the paper does not say.
+With observation="states" (`train.py --algo bc_states`, another ablation) the same loss clones
+from the flat states through the identity encoder: it tells a gap of BC from one of the pixels.
 
 BC reuses the agent's networks, optimiser step and expert buffer; only the loss is its own.
 It never touches the env while training, so `train` alternates jitted chunks of gradient

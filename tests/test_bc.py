@@ -127,6 +127,7 @@ def test_bc_on_states_clones_from_the_flat_states():
     # --algo bc_states: the identity encoder, so only the actor learns, from states, not stacks.
     cfg = Config.for_states(TASK, algo="bc", hidden_dim=32, batch_size=8, lr=1e-3)
     state = agent_lib.init(cfg, jax.random.key(0), (5,), A)
+    assert not jax.tree_util.tree_leaves(state.encoder)  # nothing to learn before the actor
     k1, k2 = jax.random.split(jax.random.key(1))
     batch = ExpertTransition(obs=jax.random.normal(k1, (8, 5)), next_obs=None,
                              action=jax.random.uniform(k2, (8, A), minval=-0.8, maxval=0.8))
