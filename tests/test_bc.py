@@ -32,16 +32,20 @@ def fixed_batch():
         action=jax.random.uniform(k2, (8, A), minval=-0.8, maxval=0.8))
 
 
-def test_bc_loss_falls_on_a_fixed_batch_and_only_encoder_and_actor_learn():
-    _, state = tiny_state()
-    batch = fixed_batch()
+def fit(state, batch, steps=100):
+    """`steps` BC steps on one batch: (final state, action MSE per step, BC loss per step)."""
     step = jax.jit(bc.bc_step)
-    before = state
     mse, nll = [], []
-    for i in range(100):
+    for i in range(steps):
         state, m = step(state, batch, jax.random.key(100 + i))
         mse.append(float(m["action_mse"]))
         nll.append(float(m["bc_loss"]))
+    return state, mse, nll
+
+
+def test_bc_loss_falls_on_a_fixed_batch_and_only_encoder_and_actor_learn():
+    _, before = tiny_state()
+    state, mse, nll = fit(before, fixed_batch())
     assert np.mean(mse[-5:]) < 0.5 * np.mean(mse[:5])
     # the NLL under N(mu, STD^2) is the MSE scaled by 1 / (2 STD^2), plus a constant, per action dim
     const = A * (np.log(bc.STD) + 0.5 * np.log(2 * np.pi))
@@ -131,11 +135,7 @@ def test_bc_on_states_clones_from_the_flat_states():
     k1, k2 = jax.random.split(jax.random.key(1))
     batch = ExpertTransition(obs=jax.random.normal(k1, (8, 5)), next_obs=None,
                              action=jax.random.uniform(k2, (8, A), minval=-0.8, maxval=0.8))
-    step = jax.jit(bc.bc_step)
-    mse = []
-    for i in range(100):
-        state, m = step(state, batch, jax.random.key(i))
-        mse.append(float(m["action_mse"]))
+    _, mse, _ = fit(state, batch)
     assert np.mean(mse[-5:]) < 0.5 * np.mean(mse[:5])
     with pytest.raises(ValueError, match="PatchAIL's discriminator sees pixel patches"):
         Config.for_states(TASK, algo="patchail")
