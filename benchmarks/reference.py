@@ -8,7 +8,10 @@ observations only, BCE loss, as in the paper) is built at the paper's sizes: 84x
 stacks, batch 256, hidden 1024, feature 50, 6 actions (cheetah_run), with
 `cudnn.benchmark` on as its train_DRAIL.py sets it. Timed, mean over `--calls` after
 a warm-up, against the same parts of ours (`laifo_jax.update` and `laifo_jax.act`):
-- the update, batches already on the device (both leave their replay loaders out);
+- the update, batches already on the device (both leave their replay loaders out), of
+  LAIfO and of PatchAIL-W (the reference's `agents/patchAIL.py`, `PatchAilAgent`, as its
+  POMDP configs set it): with the env frame, their per-frame costs over one another are
+  what table_V-IfO's wall-clock ratio multiplies the frames to 75% by;
 - act on one stack, the reference from a host numpy array as its loop does, ours on
   the device inside the loop, so ours is timed as a jitted call on a device array;
 - with `--env-frames`, one frame of the reference's env: dm_control stepped on the CPU
@@ -81,6 +84,23 @@ def _reference_agent(reference_dir: str):
     return agent, dev, sync
 
 
+def _reference_patchail(dev: str):
+    """The reference's PatchAIL-W agent (agents/patchAIL.py) as its config_folder/POMDP configures it
+    (agent/patchAIL.yaml: similarity weight, sim_rate auto-1.3; config_lail.yaml: AIRL reward, scale 1,
+    discriminator lr 4e-4), at the same sizes; `_reference_agent` has put the checkout on sys.path."""
+    from agents.patchAIL import PatchAilAgent
+
+    cfg = lj.Config.for_task("cheetah_run", algo="patchail")
+    return PatchAilAgent(obs_shape=(9, 84, 84), action_shape=(A,), device=dev, lr=cfg.lr,
+                         feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim,
+                         critic_target_tau=cfg.critic_target_tau, num_expl_steps=cfg.num_expl_steps,
+                         update_every_steps=cfg.update_every,
+                         stddev_schedule=f"linear(1.0,0.1,{cfg.stddev_duration})", stddev_clip=cfg.stddev_clip,
+                         use_tb=False, reward_type="airl", sim_type="weight", reward_scale=1.0,
+                         grad_pen_weight=cfg.grad_penalty, disc_lr=cfg.discriminator_lr, use_simreg=True,
+                         sim_rate="auto-1.3")
+
+
 def time_reference(reference_dir: str, calls: int) -> dict:
     import torch
 
@@ -91,14 +111,18 @@ def time_reference(reference_dir: str, calls: int) -> dict:
     expert = (img(), torch.zeros(B, A, device=dev), torch.zeros(B, 1, device=dev), torch.ones(B, 1, device=dev), img())
     it, it_e = iter(lambda: batch, None), iter(lambda: expert, None)
     step = 100_000  # even: it updates only when step % update_every_steps == 0
-    for i in range(5):  # warm-up: cuDNN autotuning, the allocator
-        agent.update(it, it_e, step + 2 * i)
-    sync()
-    t0 = time.perf_counter()
-    for i in range(calls):
-        agent.update(it, it_e, step + 2 * i)
-    sync()
-    update_ms = (time.perf_counter() - t0) / calls * 1e3
+
+    def update_ms(learner) -> float:
+        for i in range(5):  # warm-up: cuDNN autotuning, the allocator (and PatchAIL-W's sim_rate, set once)
+            learner.update(it, it_e, step + 2 * i)
+        sync()
+        t0 = time.perf_counter()
+        for i in range(calls):
+            learner.update(it, it_e, step + 2 * i)
+        sync()
+        return (time.perf_counter() - t0) / calls * 1e3
+
+    out = {"update_ms": update_ms(agent), "patchail_update_ms": update_ms(_reference_patchail(dev))}
     obs = np.random.default_rng(0).integers(0, 256, (9, 84, 84), dtype=np.uint8)
     with torch.no_grad():  # as its train loop acts
         for _ in range(10):
@@ -106,23 +130,25 @@ def time_reference(reference_dir: str, calls: int) -> dict:
         t0 = time.perf_counter()
         for _ in range(10 * calls):
             agent.act(obs, step, eval_mode=False)
-    act_ms = (time.perf_counter() - t0) / (10 * calls) * 1e3
-    return {"update_ms": update_ms, "act_ms": act_ms, "torch": torch.__version__}
+    out.update(act_ms=(time.perf_counter() - t0) / (10 * calls) * 1e3, torch=torch.__version__)
+    return out
 
 
 def time_ours(calls: int) -> dict:
-    cfg = lj.Config.for_task("cheetah_run")
     ks = jax.random.split(jax.random.key(0), 8)
+    cfg = lj.Config.for_task("cheetah_run")
     img = lambda k: jax.random.randint(k, (B, *cfg.obs_shape), 0, 256).astype(jnp.uint8)
     batch = lj.replay.Transition(obs=img(ks[0]), action=jax.random.uniform(ks[1], (B, A), minval=-1, maxval=1),
                                  reward=jax.random.uniform(ks[2], (B,)), discount=jnp.full((B,), 0.97),
                                  next_obs=img(ks[3]))
     expert = lj.replay.ExpertTransition(obs=img(ks[4]), next_obs=img(ks[5]), action=None)
-    state = lj.init(cfg, ks[6], cfg.obs_shape, A)
-    update_ms, _ = common.timeit(jax.jit(lj.update), state, batch, expert, ks[7], n=calls)
+    states = {algo: lj.init(lj.Config.for_task("cheetah_run", algo=algo), ks[6], cfg.obs_shape, A)
+              for algo in ("laifo", "patchail")}
+    out = {key: common.timeit(jax.jit(lj.update), states[algo], batch, expert, ks[7], n=calls)[0]
+           for algo, key in (("laifo", "update_ms"), ("patchail", "patchail_update_ms"))}
     act = jax.jit(lambda s, o, k: lj.act(s, o, k, 100_000))
-    act_ms, _ = common.timeit(act, state, img(ks[0])[:1], ks[1], n=10 * calls)
-    return {"update_ms": update_ms, "act_ms": act_ms}
+    out["act_ms"], _ = common.timeit(act, states["laifo"], img(ks[0])[:1], ks[1], n=10 * calls)
+    return out
 
 
 def reference_env_frame_ms(frames: int, render: bool = True) -> float:
@@ -274,7 +300,8 @@ def main(argv=None):
         sides[side] = _side(args, side, **({} if side == "ours" else {"XLA_PYTHON_CLIENT_PREALLOCATE": "false"}))
         print(side, sides[side], flush=True)
     theirs, ours = sides["reference"], sides["ours"]
-    parts = [("update, batch 256 (ms)", "update_ms"), ("act, one stack (ms)", "act_ms")]
+    parts = [("update, batch 256 (ms)", "update_ms"), ("update, PatchAIL-W, batch 256 (ms)", "patchail_update_ms"),
+             ("act, one stack (ms)", "act_ms")]
     env_timed = bool(args.env_frames)
     rendered = theirs.get("env_rendered", False)
     bound = "" if rendered else " (reference: at least)"
@@ -288,11 +315,18 @@ def main(argv=None):
     rows = [f"| {name} | {theirs[k]:.2f} | {ours[k]:.2f} | "
             f"{'-' if k == 'env_ms' and not rendered else f'{theirs[k] / ours[k]:.1f}x'} |" for name, k in parts]
     if env_timed:
-        per_frame = {side: d["env_ms"] + d["act_ms"] + d["update_ms"] / 2 for side, d in (("r", theirs), ("o", ours))}
+        frame = lambda d, update: d["env_ms"] + d["act_ms"] + d[update] / 2
+        per_frame = {side: frame(d, "update_ms") for side, d in (("r", theirs), ("o", ours))}
         rows.append(f"| per frame: env + act + update / 2 (ms){bound} | {per_frame['r']:.2f} | "
                     f"{per_frame['o']:.2f} | {per_frame['r'] / per_frame['o']:.1f}x |")
         rows.append(f"| frames/s from that sum{' (reference: at most)' if not rendered else ''} | "
                     f"{1e3 / per_frame['r']:.0f} | {1e3 / per_frame['o']:.0f} | |")
+        # table_V-IfO's wall-clock ratio is LAIfO's frames to 75% over PatchAIL-W's, times this ratio's inverse
+        patch = {side: frame(d, "patchail_update_ms") for side, d in (("r", theirs), ("o", ours))}
+        rows.append(f"| per frame, PatchAIL-W: env + act + its update / 2 (ms){bound} | {patch['r']:.2f} | "
+                    f"{patch['o']:.2f} | {patch['r'] / patch['o']:.1f}x |")
+        rows.append(f"| a PatchAIL-W frame over a LAIfO frame, from the two sums above | "
+                    f"{patch['r'] / per_frame['r']:.2f} | {patch['o'] / per_frame['o']:.2f} | |")
     if rendered:
         rows.append(f"| reference env frame without its render, physics only (ms) | {theirs['physics_ms']:.2f} | - | |")
     if "loop_fps" in theirs and "loop_fps" in ours:
@@ -308,8 +342,10 @@ def main(argv=None):
     device = common.device_name()
     body = "\n".join([
         f"{common.today()}, {device}; `{common.command('reference.py', argv)}` (PyTorch {theirs['torch']}, "
-        f"JAX {jax.__version__}). LAIfO at the paper's sizes (cheetah_run: 84x84x9, batch 256, hidden 1024); "
-        f"mean of {args.calls} updates and {10 * args.calls} acts per side after a warm-up; the reference's "
+        f"JAX {jax.__version__}). LAIfO at the paper's sizes (cheetah_run: 84x84x9, batch 256, hidden 1024), "
+        "and PatchAIL-W's update at the same sizes (the reference's agents/patchAIL.py as its POMDP configs set it, "
+        f"ours laifo_jax/patchail.py); mean of {args.calls} updates (of each) and {10 * args.calls} acts per side "
+        "after a warm-up; the reference's "
         "env on the host CPU with MuJoCo's OpenGL, ours on the device." + (
             f" The reference's env could not render here ({theirs['env_error']}), so its frame is timed "
             "without the render: its per-frame cost is a lower bound, and so is the ratio."
