@@ -129,15 +129,19 @@ def init(config: Config, key: jax.Array, obs_shape, action_dim: int) -> AgentSta
         **params,
         critic_target=jax.tree_util.tree_map(jnp.array, params["critic"]),
         **{f"{name}_opt": _ADAM.init(p) for name, p in params.items()},
-        step=jnp.zeros((), jnp.int32), extra=_init_extra(config), hparams=default_hparams(config), config=config,
-        action_dim=action_dim)
+        step=jnp.zeros((), jnp.int32), extra=_init_extra(config, params), hparams=default_hparams(config),
+        config=config, action_dim=action_dim)
 
 
-def _init_extra(config: Config) -> dict:
+def _init_extra(config: Config, params: dict) -> dict:
     if config.algo == "patchail":
         from laifo_jax import patchail
 
         return patchail.init_extra()
+    if config.algo == "bc":
+        from laifo_jax import bc
+
+        return bc.bc_init_extra(params["actor"])
     return {}
 
 

@@ -1,15 +1,17 @@
 """Behaviour cloning from expert (frame stack, action) pairs: the paper's BC baseline.
 
-The reference repository has no BC agent, and the paper says only that BC trains offline on
-expert (frame, action) pairs for 1e4 gradient steps. We follow PatchAIL's `BCAgent`
-(sail-sg/PatchAIL, agent/bc.py with cfgs/agent/bc.yaml), the published pixel BC of the
-baseline the paper runs beside LAIfO: the DrQ-v2 encoder and the actor are trained together
-by Adam at `lr` (1e-4) on the negative log-likelihood of the expert action under
-N(mu(z), 0.1^2), for `Config.bc_steps` (1e4) gradient steps at batch `batch_size` (256), and
-the trained actor acts with its mean. The stacks are not augmented: PatchAIL's BC replaces its
-random shift by the identity (`Config.augment` does not apply to BC). `Config.bc_augment`
-shifts them as the other algos do (pad `aug_pad`), an ablation: the paper does not say.
-With observation="states" (`train.py --algo bc_states`, another ablation) the same loss clones
+As the reference's `BcAgent` (agents/bc.py and config_folder/POMDP/config_bc.yaml of its
+LAIfO branch, run by train_BC.py): the DrQ-v2 encoder and the actor are trained together by
+Adam at `lr` (1e-4), batch `batch_size` (256), for `Config.bc_steps` (1e4) gradient steps, on
+the squared error between the expert action and an action drawn from the actor's truncated
+normal, N(mu(z), 0.1^2) with its noise clipped at `stddev_clip` (0.3), on expert stacks
+randomly shifted as the other algos shift theirs (`augment`, pad `aug_pad`). After each step
+a target actor follows the actor by Polyak averaging (`actor_target_tau`, 0.01), and it is the
+target actor, on the trained encoder, that acts with its mean: in the evaluations and in the
+saved policies. `augment=False`, `actor_target_tau=1.0` and `bc_objective="nll"` (the negative
+log-likelihood of the expert action under N(mu(z), 0.1^2)) give the BC of our runs before
+2026-12-23, which followed PatchAIL's (sail-sg/PatchAIL, agent/bc.py).
+With observation="states" (`train.py --algo bc_states`, an ablation) the same loss clones
 from the flat states through the identity encoder: it tells a gap of BC from one of the pixels.
 
 BC reuses the agent's networks, optimiser step and expert buffer; only the loss is its own.
@@ -28,44 +30,62 @@ import jax.numpy as jnp
 import numpy as np
 
 from laifo_jax import agent as agent_lib
+from laifo_jax import losses
 from laifo_jax.agent import AgentState
 from laifo_jax.augment import random_shift
-from laifo_jax.distributions import normal_log_prob
+from laifo_jax.distributions import normal_log_prob, truncated_normal_sample
 from laifo_jax.replay import ExpertBuffer, ExpertTransition, expert_sample
 
-STD = 0.1  # PatchAIL's BC stddev_schedule: the fixed std of the cloned Gaussian
-METRICS = ["bc_loss", "action_mse"]  # what bc_step reports: the NLL it descends, and MSE of the mean action
+STD = 0.1  # the reference BcAgent's fixed std of the actor's distribution
+METRICS = ["bc_loss", "action_mse"]  # what bc_step reports: the loss it descends, and MSE of the mean action
+
+
+def bc_init_extra(actor_params) -> dict:
+    """BC's own state in `AgentState.extra`: the target actor, a copy of the actor at first."""
+    return {"actor_target": jax.tree_util.tree_map(jnp.array, actor_params)}
+
+
+def acting(state: AgentState) -> AgentState:
+    """The state that acts for BC: its target actor in the actor's place."""
+    return state.replace(actor=state.extra["actor_target"])
 
 
 def bc_step(state: AgentState, batch: ExpertTransition, key: jax.Array, shift_pad: int = 0):
-    """One Adam step of encoder + actor on the BC loss; the rest of the state (from
-    `agent.init`) is left as it is. `key` draws the stacks' random shifts of up to `shift_pad`
-    pixels; with 0 (PatchAIL's BC) there are none and the key is unused (the loss has no noise)."""
-    nets = state.networks
+    """One Adam step of encoder + actor on the BC loss, then the target actor's Polyak step;
+    the rest of the state (from `agent.init`) is left as it is. `key` draws the stacks' random
+    shifts of up to `shift_pad` pixels (0: none) and the actor's action noise."""
+    cfg, nets = state.config, state.networks
     if batch.action is None:
         raise ValueError("bc_step: behaviour cloning needs expert actions; load expert data with actions.")
-    obs = random_shift(key, batch.obs, shift_pad) if shift_pad else batch.obs
+    k_shift, k_noise = jax.random.split(key)
+    obs = random_shift(k_shift, batch.obs, shift_pad) if shift_pad else batch.obs
 
     def loss_fn(enc_params, actor_params):
         mu = nets.actor.apply(actor_params, nets.encoder.apply(enc_params, obs))
-        nll = -jnp.mean(jnp.sum(normal_log_prob(batch.action, mu, STD), axis=-1))
-        return nll, jnp.mean((mu - batch.action) ** 2)
+        if cfg.bc_objective == "nll":
+            loss = -jnp.mean(jnp.sum(normal_log_prob(batch.action, mu, STD), axis=-1))
+        else:
+            action = truncated_normal_sample(k_noise, mu, STD, clip=cfg.stddev_clip)
+            loss = jnp.mean((action - batch.action) ** 2)
+        return loss, jnp.mean((mu - batch.action) ** 2)
 
-    (nll, mse), (g_enc, g_actor) = jax.value_and_grad(loss_fn, argnums=(0, 1), has_aux=True)(
+    (loss, mse), (g_enc, g_actor) = jax.value_and_grad(loss_fn, argnums=(0, 1), has_aux=True)(
         state.encoder, state.actor)
     lr = state.hparams["lr"]
     encoder, encoder_opt = agent_lib._apply_updates(g_enc, state.encoder_opt, state.encoder, lr)
     actor, actor_opt = agent_lib._apply_updates(g_actor, state.actor_opt, state.actor, lr)
+    target = losses.soft_update(state.extra["actor_target"], actor, cfg.actor_target_tau)
     state = state.replace(encoder=encoder, encoder_opt=encoder_opt, actor=actor, actor_opt=actor_opt,
-                          step=state.step + 1)
-    return state, {"bc_loss": nll, "action_mse": mse}
+                          extra={**state.extra, "actor_target": target}, step=state.step + 1)
+    return state, {"bc_loss": loss, "action_mse": mse}
 
 
 def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list[dict], log=None,
           progress: Optional[Callable[[str], None]] = None, on_eval=None):
     """`config.bc_steps` BC steps per lane (lanes run as `trainer.lane_updates` says), evaluated
     with `trainer.evaluate` at step 0 and 10 times along the way. Rows of `log` count gradient
-    steps as frames. Returns (final AgentState, stacked over lanes; history)."""
+    steps as frames. Returns (final AgentState, stacked over lanes, whose `acting` is the policy;
+    history)."""
     from laifo_jax.loop import lane_keys_and_hparams, over_lanes
 
     k = len(lane_info)
@@ -76,7 +96,7 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
 
     # The lanes' steps run as the trainer's updates do (`lane_updates`): vmapped conv weights
     # are grouped convolutions, slow on the GPU.
-    shift_pad = config.aug_pad if config.bc_augment else 0
+    shift_pad = config.aug_pad if config.augment else 0
     lanes_step = over_lanes(functools.partial(bc_step, shift_pad=shift_pad), trainer.lane_updates)
 
     def run_chunk(s, kk, data, n):
@@ -97,12 +117,12 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
     eval_every = max(total // 10, 1)
     while True:
         eval_key, sub = jax.random.split(eval_key)
-        returns = np.asarray(trainer.evaluate(state, sub))
+        returns = np.asarray(trainer.evaluate(acting(state), sub))
         if log is not None:
             log.write(steps, time.perf_counter() - start, float("nan"), returns, summary, METRICS)
         history.append({"frame": steps, "eval_return": returns.mean(axis=1), **summary})
         if on_eval is not None:
-            on_eval(state, steps, returns)
+            on_eval(acting(state), steps, returns)
         if progress is not None:
             progress(f"BC step {steps:>6,}/{total:,}  eval return per lane: "
                      + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))

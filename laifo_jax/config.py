@@ -35,6 +35,7 @@ def run_algo_name(algo: str, observation: str) -> str:
 
 OBSERVATIONS = ("pixels", "states")
 CONV_DTYPES = ("float32", "bfloat16")
+BC_OBJECTIVES = ("sample_mse", "nll")
 PHYSICS = ("warp", "jax")  # envs.core.PHYSICS_IMPLS, repeated: Config imports neither JAX nor MuJoCo
 
 # Per-task settings of the reference's task/*.yaml files: which std-schedule group a task
@@ -105,6 +106,7 @@ class Config:
     lr: float = 1e-4  # actor, critic and encoder
     discriminator_lr: float = 4e-4
     critic_target_tau: float = 0.01
+    actor_target_tau: float = 0.01  # algo="bc": Polyak rate of the target actor, which is the one that acts
     discount: float = 0.99
     n_step: int = 3
     batch_size: int = 256  # agent batch and expert batch each
@@ -129,6 +131,9 @@ class Config:
     num_eval_episodes: int = 10
     num_worlds: int = 1  # envs per seed; each env step gives num_worlds frames
     bc_steps: int = 10_000  # algo="bc": offline gradient steps (paper: 1e4)
+    # algo="bc": "sample_mse", the squared error of an action drawn from the actor (the reference's
+    # BcAgent), or "nll", the negative log-likelihood of the expert's action under the actor's Gaussian
+    bc_objective: str = "sample_mse"
     episode_steps: int = 1000  # dm_control's time limit (1000 control steps)
 
     # data
@@ -137,8 +142,7 @@ class Config:
     frame_stack: int = 3
     frame_size: int = 84
     camera: int = 0
-    augment: bool = True  # random shifts of agent and expert stacks in the updates (BC: bc_augment)
-    bc_augment: bool = False  # algo="bc": random shifts of the expert stacks (PatchAIL's BC has none; an ablation)
+    augment: bool = True  # random shifts of every stack an update sees: agent and expert, BC's expert stacks
     aug_pad: int = 4
 
     def __post_init__(self):
@@ -155,6 +159,8 @@ class Config:
             fail("algo", f"one of {ALGOS}", "pass algo='laifo' (frames only) or algo='lail' (frames + actions)")
         if self.conv_dtype not in CONV_DTYPES:
             fail("conv_dtype", f"one of {CONV_DTYPES}", "pass conv_dtype='float32' (the paper's)")
+        if self.bc_objective not in BC_OBJECTIVES:
+            fail("bc_objective", f"one of {BC_OBJECTIVES}", "pass bc_objective='sample_mse' (the reference's)")
         if self.observation not in OBSERVATIONS:
             fail("observation", f"one of {OBSERVATIONS}", "pass observation='pixels' or 'states'")
         if self.physics not in PHYSICS:
@@ -164,7 +170,7 @@ class Config:
                  "pass physics='warp', or physics='jax' only for state-based algos (expert, dac, dacfo)")
         if not isinstance(self.task_name, str) or not self.task_name:
             fail("task_name", "a non-empty str like 'walker_walk'", "pass task_name=...")
-        for name in ("task_reward", "augment", "bc_augment", "explore_noise"):
+        for name in ("task_reward", "augment", "explore_noise"):
             if not isinstance(getattr(self, name), bool):
                 fail(name, "a bool", f"pass {name}=True or {name}=False")
         positive_ints = {
@@ -186,8 +192,9 @@ class Config:
             v = getattr(self, name)
             if not is_num(v) or not v > 0:
                 fail(name, "a float > 0", f"pass {name}={default}")
-        if not is_num(self.critic_target_tau) or not 0 < self.critic_target_tau <= 1:
-            fail("critic_target_tau", "in (0, 1]", "pass critic_target_tau=0.01")
+        for name in ("critic_target_tau", "actor_target_tau"):
+            if not is_num(getattr(self, name)) or not 0 < getattr(self, name) <= 1:
+                fail(name, "in (0, 1]", f"pass {name}=0.01")
         if not is_num(self.discount) or not 0 < self.discount <= 1:
             fail("discount", "in (0, 1]", "pass discount=0.99")
         if not is_num(self.grad_penalty) or self.grad_penalty < 0:
@@ -206,12 +213,8 @@ class Config:
         if self.observation == "states" and (self.augment or self.frame_stack != 1):
             fail("observation", "'pixels' when augment=True or frame_stack > 1 (shifts and stacks are "
                  "for frames)", "pass augment=False and frame_stack=1 with observation='states'")
-        if self.bc_augment and self.algo != "bc":
-            fail("bc_augment", "False unless algo='bc' (the other algos shift by `augment`)",
-                 "pass bc_augment=False, or augment=True/False for the other algos")
-        if (self.augment or self.bc_augment) and self.aug_pad < 1:
-            fail("aug_pad", "an int >= 1 when augment=True or bc_augment=True",
-                 "pass aug_pad=4, or augment=False and bc_augment=False")
+        if self.augment and self.aug_pad < 1:
+            fail("aug_pad", "an int >= 1 when augment=True", "pass aug_pad=4, or augment=False")
 
     @classmethod
     def for_task(cls, task_name: str, **overrides) -> "Config":
@@ -245,3 +248,19 @@ class Config:
         """`for_task` on flat states: identity encoder, no augmentation, no stacking."""
         return cls.for_task(task_name, **{"observation": "states", "augment": False, "frame_stack": 1,
                                           **overrides})
+
+
+def upgrade_config_dict(recorded: dict) -> dict:
+    """A config as a run, checkpoint or policy file recorded it, in today's fields.
+
+    A record without `actor_target_tau` is from before BC followed the reference's `BcAgent`
+    (agents/bc.py of its LAIfO branch): BC then shifted its stacks only with `bc_augment`
+    (absent: not at all), whatever `augment` said, acted with its online actor, which
+    `actor_target_tau=1.0` is, and descended the "nll" objective. Other fields added since have
+    the behaviour before them as their default and need nothing here.
+    """
+    config = dict(recorded)
+    bc_augment = config.pop("bc_augment", False)
+    if "actor_target_tau" not in config and config.get("algo") == "bc":
+        config.update(augment=bool(bc_augment), actor_target_tau=1.0, bc_objective="nll")
+    return config

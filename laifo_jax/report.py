@@ -33,7 +33,7 @@ from typing import Optional
 
 import numpy as np
 
-from laifo_jax.config import RUN_ALGOS, TASKS, Config, run_algo_name
+from laifo_jax.config import RUN_ALGOS, TASKS, Config, run_algo_name, upgrade_config_dict
 from laifo_jax.paper import EXPERT_RETURNS, RESULTS, TABLE_OF, WALLCLOCK_RATIO_LAIFO_PATCHAIL
 
 _THRESHOLD = 0.75  # the paper's wall-clock column: time to 75% of the expert's return
@@ -50,8 +50,9 @@ _DEFAULTS = {f.name: f.default for f in dataclasses.fields(Config) if f.default 
 _NOT_DEPARTURES = _NOT_SETTINGS | {"task_name", "algo", "observation", "task_reward", "grad_penalty", "physics"}
 # BC learns offline from the expert's (stack, action) pairs (laifo_jax/bc.py): only these shape
 # what it learns; its replay, worlds and RL schedule are never read by its updates.
-_READ_BY_BC = frozenset({"feature_dim", "hidden_dim", "conv_dtype", "lr", "batch_size", "bc_augment", "aug_pad",
-                         "frame_stack", "frame_size", "camera", "num_expert_episodes", "episode_steps"})
+_READ_BY_BC = frozenset({"feature_dim", "hidden_dim", "conv_dtype", "lr", "batch_size", "augment", "aug_pad",
+                         "actor_target_tau", "bc_objective", "stddev_clip", "frame_stack", "frame_size", "camera",
+                         "num_expert_episodes", "episode_steps"})
 
 
 @dataclasses.dataclass
@@ -95,7 +96,7 @@ def algo_name(config: dict, lane: dict) -> str:
 def read_run(run_dir: str) -> list[Lane]:
     with open(os.path.join(run_dir, "config.json")) as f:
         run = json.load(f)
-    config, lane_info = run["config"], run["lanes"]
+    config, lane_info = upgrade_config_dict(run["config"]), run["lanes"]
     rows = collections.defaultdict(list)
     with open(os.path.join(run_dir, "metrics.csv"), newline="") as f:
         for row in csv.DictReader(f):

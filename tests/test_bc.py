@@ -1,5 +1,5 @@
-"""Behaviour cloning: the loss falls on a fixed batch, only encoder and actor learn, and a
-tiny run through train.py gives finite metrics and a saved policy."""
+"""Behaviour cloning: the loss falls on a fixed batch, only encoder and actor learn, the target
+actor follows and acts, and a tiny run through train.py gives finite metrics and a saved policy."""
 
 import csv
 
@@ -12,7 +12,8 @@ import train
 from laifo_jax import agent as agent_lib
 from laifo_jax import bc, loop
 from laifo_jax.augment import random_shift
-from laifo_jax.config import Config
+from laifo_jax.config import Config, upgrade_config_dict
+from laifo_jax.distributions import truncated_normal_sample
 from laifo_jax.policy import load_policy
 from laifo_jax.replay import ExpertTransition
 from tests.test_train import TASK, TINY, expert_file  # noqa: F401  (fixture)
@@ -35,21 +36,20 @@ def fixed_batch():
 def fit(state, batch, steps=100):
     """`steps` BC steps on one batch: (final state, action MSE per step, BC loss per step)."""
     step = jax.jit(bc.bc_step)
-    mse, nll = [], []
+    mse, loss = [], []
     for i in range(steps):
         state, m = step(state, batch, jax.random.key(100 + i))
         mse.append(float(m["action_mse"]))
-        nll.append(float(m["bc_loss"]))
-    return state, mse, nll
+        loss.append(float(m["bc_loss"]))
+    return state, mse, loss
 
 
 def test_bc_loss_falls_on_a_fixed_batch_and_only_encoder_and_actor_learn():
     _, before = tiny_state()
-    state, mse, nll = fit(before, fixed_batch())
+    state, mse, loss = fit(before, fixed_batch())
     assert np.mean(mse[-5:]) < 0.5 * np.mean(mse[:5])
-    # the NLL under N(mu, STD^2) is the MSE scaled by 1 / (2 STD^2), plus a constant, per action dim
-    const = A * (np.log(bc.STD) + 0.5 * np.log(2 * np.pi))
-    np.testing.assert_allclose(nll[-1], A * mse[-1] / (2 * bc.STD ** 2) + const, rtol=1e-4, atol=1e-4)
+    # the loss is of a noisy action: once the mean fits, it stays near the noise's variance, STD^2
+    assert np.mean(loss[-20:]) > np.mean(mse[-20:]) and np.mean(loss[-20:]) < 2 * bc.STD ** 2
     changed = lambda a, b: any(bool(jnp.any(x != y)) for x, y in zip(jax.tree_util.tree_leaves(a),
                                                                       jax.tree_util.tree_leaves(b)))
     assert changed(before.encoder, state.encoder) and changed(before.actor, state.actor)
@@ -57,26 +57,56 @@ def test_bc_loss_falls_on_a_fixed_batch_and_only_encoder_and_actor_learn():
         assert not changed(getattr(before, name), getattr(state, name)), name
 
 
-def test_bc_step_has_no_noise_and_no_shifts():
-    # PatchAIL's recipe: neither the cloned action nor the stacks are randomised, even with
-    # the config's augmentation on (the default), so the key does not change the step.
+def test_bc_loss_is_the_squared_error_of_the_actor_s_clipped_sample():
+    # the reference's BcAgent: mse(actor(z).sample(clip=stddev_clip), expert action), std 0.1
     cfg, state = tiny_state()
-    assert cfg.augment
-    batch = fixed_batch()
-    a, _ = bc.bc_step(state, batch, jax.random.key(1))
-    b, _ = bc.bc_step(state, batch, jax.random.key(2))
-    for x, y in zip(jax.tree_util.tree_leaves((a.encoder, a.actor)), jax.tree_util.tree_leaves((b.encoder, b.actor))):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    batch, key = fixed_batch(), jax.random.key(5)
+    _, m = bc.bc_step(state, batch, key)
+    nets = state.networks
+    mu = nets.actor.apply(state.actor, nets.encoder.apply(state.encoder, batch.obs))
+    action = truncated_normal_sample(jax.random.split(key)[1], mu, bc.STD, clip=cfg.stddev_clip)
+    np.testing.assert_allclose(m["bc_loss"], jnp.mean((action - batch.action) ** 2), rtol=1e-6)
+    np.testing.assert_allclose(m["action_mse"], jnp.mean((mu - batch.action) ** 2), rtol=1e-6)
+    _, other = bc.bc_step(state, batch, jax.random.key(6))
+    assert other["bc_loss"] != m["bc_loss"] and other["action_mse"] == m["action_mse"]  # noise, not shifts
+
+
+def test_bc_nll_objective_is_the_scaled_squared_error_of_the_mean():
+    # bc_objective="nll" (our BC before 2026-12-23): under N(mu, STD^2) the NLL is the MSE scaled by
+    # 1 / (2 STD^2), plus a constant, per action dim; it has no noise
+    cfg, state = tiny_state()
+    state = state.replace(config=cfg.replace(bc_objective="nll"))
+    _, m = bc.bc_step(state, fixed_batch(), jax.random.key(1))
+    _, m2 = bc.bc_step(state, fixed_batch(), jax.random.key(2))
+    const = A * (np.log(bc.STD) + 0.5 * np.log(2 * np.pi))
+    np.testing.assert_allclose(m["bc_loss"], A * m["action_mse"] / (2 * bc.STD ** 2) + const, rtol=1e-5)
+    assert m2["bc_loss"] == m["bc_loss"]
+    with pytest.raises(ValueError, match="bc_objective"):
+        Config(algo="bc", bc_objective="mse")
+
+
+def test_bc_target_actor_follows_the_actor_and_is_the_one_that_acts():
+    cfg, state = tiny_state()
+    tau = cfg.actor_target_tau
+    assert tau == 0.01
+    after, _ = bc.bc_step(state, fixed_batch(), jax.random.key(1))
+    for t, a, old in zip(*(jax.tree_util.tree_leaves(x) for x in (after.extra["actor_target"], after.actor,
+                                                                  state.actor))):
+        np.testing.assert_allclose(t, tau * a + (1 - tau) * old, rtol=1e-5, atol=1e-7)
+    assert bc.acting(after).actor is after.extra["actor_target"]
+    online, _ = bc.bc_step(state.replace(config=cfg.replace(actor_target_tau=1.0)), fixed_batch(), jax.random.key(1))
+    for t, a in zip(jax.tree_util.tree_leaves(online.extra["actor_target"]), jax.tree_util.tree_leaves(online.actor)):
+        np.testing.assert_array_equal(t, a)
 
 
 def test_bc_step_with_shifts_clones_the_key_s_shifted_stacks():
-    # Config.bc_augment (an ablation): the step is the unshifted step on the stacks shifted by
-    # the key's offsets, so two keys give two different steps.
+    # Config.augment, as the reference's BcAgent: the step is the unshifted one on the stacks
+    # shifted by the key's offsets (its first half; the action noise draws from the second).
     _, state = tiny_state()
     batch = fixed_batch()
     key = jax.random.key(1)
     shifted, m = bc.bc_step(state, batch, key, shift_pad=4)
-    by_hand, m_hand = bc.bc_step(state, batch._replace(obs=random_shift(key, batch.obs, 4)), key)
+    by_hand, m_hand = bc.bc_step(state, batch._replace(obs=random_shift(jax.random.split(key)[0], batch.obs, 4)), key)
     for x, y in zip(jax.tree_util.tree_leaves((shifted, m)), jax.tree_util.tree_leaves((by_hand, m_hand))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     other, _ = bc.bc_step(state, batch, jax.random.key(2), shift_pad=4)
@@ -84,12 +114,21 @@ def test_bc_step_with_shifts_clones_the_key_s_shifted_stacks():
                for x, y in zip(jax.tree_util.tree_leaves(other.actor), jax.tree_util.tree_leaves(shifted.actor)))
 
 
-def test_bc_augment_is_refused_outside_bc():
-    with pytest.raises(ValueError, match="bc_augment.*algo='bc'"):
-        Config(algo="laifo", bc_augment=True)
-    assert Config(algo="bc", bc_augment=True).bc_augment
+def test_records_from_before_bc_followed_the_reference_read_as_what_they_ran():
+    # BC then shifted only with bc_augment, acted with its online actor (tau 1) and descended the NLL
+    old = {**vars(Config(algo="bc")), "bc_augment": True}
+    del old["actor_target_tau"], old["bc_objective"]
+    assert upgrade_config_dict(old) == vars(Config(algo="bc", augment=True, actor_target_tau=1.0, bc_objective="nll"))
+    assert upgrade_config_dict({**old, "bc_augment": False})["augment"] is False
+    unshifted = {k: v for k, v in old.items() if k != "bc_augment"}  # before bc_augment existed
+    assert upgrade_config_dict(unshifted)["augment"] is False
+    laifo = {**vars(Config(algo="laifo")), "bc_augment": False}
+    del laifo["actor_target_tau"], laifo["bc_objective"]
+    assert Config(**upgrade_config_dict(laifo)) == Config(algo="laifo")
+    today = vars(Config(algo="bc"))
+    assert upgrade_config_dict(today) == today
     with pytest.raises(ValueError, match="aug_pad"):  # shifts of 0 pixels would silently be none
-        Config(algo="bc", bc_augment=True, augment=False, aug_pad=0)
+        Config(algo="bc", aug_pad=0)
 
 
 def test_bc_lanes_mapped_match_lanes_vmapped():

@@ -254,11 +254,24 @@ def test_report_pools_bc_runs_that_differ_only_where_bc_never_reads(tmp_path):
     # BC has no replay: runs with other replay sizes are seeds of one setting; random shifts are not
     fake_run(tmp_path, "a", "cup_catch", "bc", [[0, 900]], bc_steps=500, replay_capacity=100_000)
     fake_run(tmp_path, "b", "cup_catch", "bc", [[0, 700]], lane_info=[{"seed": 1}], bc_steps=500)
-    fake_run(tmp_path, "c", "cup_catch", "bc", [[0, 300]], bc_steps=500, bc_augment=True)
+    fake_run(tmp_path, "c", "cup_catch", "bc", [[0, 300]], bc_steps=500, augment=False)
     rows = {line.split("|")[3].strip(): line for line in report.build(str(tmp_path)).splitlines()
             if line.startswith("| cup_catch | bc |")}
-    assert sorted(rows) == ["bc_augment=False", "bc_augment=True"]
-    assert "| 2 | 500 of 10,000 (cut short) gradient steps | 800 +- 100 |" in rows["bc_augment=False"]
+    assert sorted(rows) == ["augment=False", "augment=True"]
+    assert "| 2 | 500 of 10,000 (cut short) gradient steps | 800 +- 100 |" in rows["augment=True"]
+    assert rows["augment=False"].endswith("| augment False (paper True) |")
+
+
+def test_report_reads_a_bc_run_from_before_bc_followed_the_reference_as_what_it_ran(tmp_path):
+    # its config.json has bc_augment and no actor_target_tau: unshifted, the online actor acting, the NLL
+    fake_run(tmp_path, "old", "cup_catch", "bc", [[0, 800]], bc_steps=500)
+    path = tmp_path / "old" / "config.json"
+    run = json.loads(path.read_text())
+    del run["config"]["actor_target_tau"]
+    run["config"].update(bc_augment=False, augment=True)
+    path.write_text(json.dumps(run))
+    row, = (line for line in report.build(str(tmp_path)).splitlines() if line.startswith("| cup_catch | bc |"))
+    assert row.endswith("| actor_target_tau 1 (paper 0.01), augment False (paper True), bc_objective nll (paper sample_mse) |")
 
 
 def test_report_survives_a_row_cut_off_by_a_killed_run(tmp_path):

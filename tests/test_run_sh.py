@@ -139,14 +139,14 @@ def test_a_failed_collect_does_not_end_the_watch(tmp_path):
 
 
 def test_bc_and_experts_pass_options_after_the_tasks_to_every_run(tmp_path):
-    """`bc TASK ... -- OPTIONS` (an ablation such as --bc-augment) and `experts` start one
+    """`bc TASK ... -- OPTIONS` (an ablation such as --no-augment) and `experts` start one
     detached train.py per task with the options; a `python` on PATH stands in for train.py."""
     path = stand_in(tmp_path, "python", 'echo "$@" > "$LAIFO_RUNS/args_$3_$5"')  # train.py --env TASK --algo ALGO
-    sh(f"{path} bash {RUN_SH} bc cup_catch walker_walk -- --bc-augment --replay-capacity 100000", tmp_path)
+    sh(f"{path} bash {RUN_SH} bc cup_catch walker_walk -- --no-augment --replay-capacity 100000", tmp_path)
     sh(f"{path} bash {RUN_SH} experts hopper_stand -- --frames 2000", tmp_path)
     sh(f"{path} bash {RUN_SH} bc cartpole_swingup", tmp_path)
-    want = {"args_cup_catch_bc": "--num-seeds 3 --bc-augment --replay-capacity 100000",
-            "args_walker_walk_bc": "--num-seeds 3 --bc-augment --replay-capacity 100000",
+    want = {"args_cup_catch_bc": "--num-seeds 3 --no-augment --replay-capacity 100000",
+            "args_walker_walk_bc": "--num-seeds 3 --no-augment --replay-capacity 100000",
             "args_hopper_stand_expert": "--num-eval-episodes 20 --frames 2000",
             "args_cartpole_swingup_bc": "--num-seeds 3 --device gpu"}
     for _ in range(100):  # the runs are detached
