@@ -135,8 +135,8 @@ def time_reference(reference_dir: str, calls: int) -> dict:
 
 
 def time_ours(calls: int) -> dict:
-    ks = jax.random.split(jax.random.key(0), 8)
     cfg = lj.Config.for_task("cheetah_run")
+    ks = jax.random.split(jax.random.key(0), 8)
     img = lambda k: jax.random.randint(k, (B, *cfg.obs_shape), 0, 256).astype(jnp.uint8)
     batch = lj.replay.Transition(obs=img(ks[0]), action=jax.random.uniform(ks[1], (B, A), minval=-1, maxval=1),
                                  reward=jax.random.uniform(ks[2], (B,)), discount=jnp.full((B,), 0.97),
