@@ -2,6 +2,7 @@
 actor follows and acts, and a tiny run through train.py gives finite metrics and a saved policy."""
 
 import csv
+import types
 
 import jax
 import jax.numpy as jnp
@@ -15,7 +16,7 @@ from laifo_jax.augment import random_shift
 from laifo_jax.config import Config, upgrade_config_dict
 from laifo_jax.distributions import truncated_normal_sample
 from laifo_jax.policy import load_policy
-from laifo_jax.replay import ExpertTransition
+from laifo_jax.replay import ExpertTransition, create_expert
 from tests.test_train import TASK, TINY, expert_file  # noqa: F401  (fixture)
 
 A = 2
@@ -97,6 +98,25 @@ def test_bc_target_actor_follows_the_actor_and_is_the_one_that_acts():
     online, _ = bc.bc_step(state.replace(config=cfg.replace(actor_target_tau=1.0)), fixed_batch(), jax.random.key(1))
     for t, a in zip(jax.tree_util.tree_leaves(online.extra["actor_target"]), jax.tree_util.tree_leaves(online.actor)):
         np.testing.assert_array_equal(t, a)
+
+
+def test_bc_train_evaluates_and_hands_on_the_target_actor():
+    # the evaluations and the saved policies (on_eval) see the target actor, not the online one
+    cfg, _ = tiny_state()
+    cfg = cfg.replace(bc_steps=4)
+    frames = jax.random.randint(jax.random.key(2), (2, 9, 16, 16, 3), 0, 256).astype(jnp.uint8)
+    expert = create_expert(frames, jax.random.uniform(jax.random.key(3), (2, 8, A), minval=-0.8, maxval=0.8))
+    seen = []
+    trainer = types.SimpleNamespace(obs_shape=cfg.obs_shape, action_dim=A, lane_updates="vmap",
+                                    evaluate=lambda s, key: jnp.zeros((1, 2)))
+    final, history = bc.train(cfg, trainer, expert, jax.random.key(0), [{"seed": 0}],
+                              on_eval=lambda s, step, returns: seen.append((step, s)))
+    assert [h["frame"] for h in history] == [0, 1, 2, 3, 4] and [step for step, _ in seen] == [0, 1, 2, 3, 4]
+    last = seen[-1][1]
+    for x, y in zip(jax.tree_util.tree_leaves(last.actor), jax.tree_util.tree_leaves(final.extra["actor_target"])):
+        np.testing.assert_array_equal(x, y)
+    assert any(not np.array_equal(x, y) for x, y in zip(jax.tree_util.tree_leaves(last.actor),
+                                                         jax.tree_util.tree_leaves(final.actor)))
 
 
 def test_bc_step_with_shifts_clones_the_key_s_shifted_stacks():
