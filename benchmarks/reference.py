@@ -63,6 +63,16 @@ def _stand_ins():
         sys.modules["torch.utils.tensorboard"] = tb
 
 
+def _drqv2_arguments(dev: str) -> dict:
+    """The constructor arguments the reference's pixel agents share (DrQ-v2's), at the paper's sizes."""
+    cfg = lj.Config.for_task("cheetah_run")
+    return dict(obs_shape=(9, 84, 84), action_shape=(A,), device=dev, lr=cfg.lr, feature_dim=cfg.feature_dim,
+                hidden_dim=cfg.hidden_dim, critic_target_tau=cfg.critic_target_tau,
+                num_expl_steps=cfg.num_expl_steps, update_every_steps=cfg.update_every,
+                stddev_schedule=f"linear(1.0,0.1,{cfg.stddev_duration})", stddev_clip=cfg.stddev_clip,
+                use_tb=False)
+
+
 def _reference_agent(reference_dir: str):
     """The reference's LAIfO agent at the paper's sizes, on CUDA where there is one."""
     import torch
@@ -74,11 +84,7 @@ def _reference_agent(reference_dir: str):
     torch.backends.cudnn.benchmark = True  # as its train_DRAIL.py
     dev = "cuda" if torch.cuda.is_available() else "cpu"
     cfg = lj.Config.for_task("cheetah_run")
-    agent = DrailAgent(obs_shape=(9, 84, 84), action_shape=(A,), device=dev, lr=cfg.lr, feature_dim=cfg.feature_dim,
-                       hidden_dim=cfg.hidden_dim, critic_target_tau=cfg.critic_target_tau,
-                       num_expl_steps=cfg.num_expl_steps, update_every_steps=cfg.update_every,
-                       stddev_schedule=f"linear(1.0,0.1,{cfg.stddev_duration})", stddev_clip=cfg.stddev_clip,
-                       use_tb=False, reward_d_coef=2.0, discriminator_lr=cfg.discriminator_lr,
+    agent = DrailAgent(**_drqv2_arguments(dev), reward_d_coef=2.0, discriminator_lr=cfg.discriminator_lr,
                        spectral_norm_bool=False, GAN_loss="bce", from_dem=False)
     sync = torch.cuda.synchronize if dev == "cuda" else (lambda: None)
     return agent, dev, sync
@@ -91,12 +97,7 @@ def _reference_patchail(dev: str):
     from agents.patchAIL import PatchAilAgent
 
     cfg = lj.Config.for_task("cheetah_run", algo="patchail")
-    return PatchAilAgent(obs_shape=(9, 84, 84), action_shape=(A,), device=dev, lr=cfg.lr,
-                         feature_dim=cfg.feature_dim, hidden_dim=cfg.hidden_dim,
-                         critic_target_tau=cfg.critic_target_tau, num_expl_steps=cfg.num_expl_steps,
-                         update_every_steps=cfg.update_every,
-                         stddev_schedule=f"linear(1.0,0.1,{cfg.stddev_duration})", stddev_clip=cfg.stddev_clip,
-                         use_tb=False, reward_type="airl", sim_type="weight", reward_scale=1.0,
+    return PatchAilAgent(**_drqv2_arguments(dev), reward_type="airl", sim_type="weight", reward_scale=1.0,
                          grad_pen_weight=cfg.grad_penalty, disc_lr=cfg.discriminator_lr, use_simreg=True,
                          sim_rate="auto-1.3")
 
@@ -142,8 +143,7 @@ def time_ours(calls: int) -> dict:
                                  reward=jax.random.uniform(ks[2], (B,)), discount=jnp.full((B,), 0.97),
                                  next_obs=img(ks[3]))
     expert = lj.replay.ExpertTransition(obs=img(ks[4]), next_obs=img(ks[5]), action=None)
-    states = {algo: lj.init(lj.Config.for_task("cheetah_run", algo=algo), ks[6], cfg.obs_shape, A)
-              for algo in ("laifo", "patchail")}
+    states = {algo: lj.init(cfg.replace(algo=algo), ks[6], cfg.obs_shape, A) for algo in ("laifo", "patchail")}
     out = {key: common.timeit(jax.jit(lj.update), states[algo], batch, expert, ks[7], n=calls)[0]
            for algo, key in (("laifo", "update_ms"), ("patchail", "patchail_update_ms"))}
     act = jax.jit(lambda s, o, k: lj.act(s, o, k, 100_000))
