@@ -117,12 +117,13 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
     eval_every = max(total // 10, 1)
     while True:
         eval_key, sub = jax.random.split(eval_key)
-        returns = np.asarray(trainer.evaluate(acting(state), sub))
+        policy = acting(state)
+        returns = np.asarray(trainer.evaluate(policy, sub))
         if log is not None:
             log.write(steps, time.perf_counter() - start, float("nan"), returns, summary, METRICS)
         history.append({"frame": steps, "eval_return": returns.mean(axis=1), **summary})
         if on_eval is not None:
-            on_eval(acting(state), steps, returns)
+            on_eval(policy, steps, returns)
         if progress is not None:
             progress(f"BC step {steps:>6,}/{total:,}  eval return per lane: "
                      + " ".join(f"{r:.1f}" for r in returns.mean(axis=1)))
