@@ -355,7 +355,10 @@ def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
     """table_V-IfO's last column on our runs: LAIfO's wall-clock to 75% of the expert's return over
     PatchAIL-W's, per task and card where both ran (each side averaged over its lanes that got
     there, as in the table). Where only one got there, the other's time is more than its run's
-    length, and the ratio is given as a bound. `groups`: the table's rows."""
+    length, and the ratio is given as a bound. Where a task has several settings of either on one
+    card, only the pairs that ran alike (the same departures from the paper) are compared; a task
+    whose runs on the card never ran alike keeps every pair, its last column saying how they
+    differ. `groups`: the table's rows."""
     lines = ["## Wall-clock to 75% of the expert: LAIfO / PatchAIL-W", "",
              "table_V-IfO's last column, measured on our runs of both on the same card, either side by side "
              "(`bash results/run.sh ratio TASK` starts the two together, once the expert videos are rendered: each "
@@ -366,6 +369,9 @@ def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
              "|---|---|---|---|---|---|---|---|"]
     pairs = [(k, group, o[3], other) for k, group in sorted(groups.items()) if k[1] == "laifo"
              for o, other in sorted(groups.items()) if o[:3] == (k[0], "patchail", k[2])]
+    # a ratio of runs that ran unlike each other (1 world against 2, say) is not the table's measure
+    alike = {(k[0], k[2]) for k, laifo, _, patchail in pairs if departures(laifo) == departures(patchail)}
+    pairs = [p for p in pairs if (p[0][0], p[0][2]) not in alike or departures(p[1]) == departures(p[3])]
     for (task, _, device, setting), laifo, patchail_setting, patchail in pairs:
         expert = expert_return(task)
         mine, theirs = (_reached(g, _THRESHOLD * expert) if expert else None for g in (laifo, patchail))

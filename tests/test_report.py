@@ -222,6 +222,18 @@ def test_report_gives_the_wallclock_ratio_of_laifo_to_patchail(tmp_path, monkeyp
     assert "cheetah_run" not in rows
 
 
+def test_the_ratio_pairs_the_settings_that_ran_alike(tmp_path, monkeypatch):
+    monkeypatch.setattr(experts, "SHIPPED_DIR", tmp_path / "no_experts")  # 75% of the paper's experts
+    # one card: LAIfO at 1 world (at 75% in 1 min) and at 2 (in 2 min), PatchAIL-W at 2 (in 4 min)
+    fake_run(tmp_path, "l1", "cup_catch", "laifo", [[0, 800]])
+    fake_run(tmp_path, "l2", "cup_catch", "laifo", [[0, 100, 800]], num_worlds=2)
+    fake_run(tmp_path, "p2", "cup_catch", "patchail", [[0, 0, 0, 0, 800]], num_worlds=2)
+    body = report.build(str(tmp_path))
+    section = body[body.index("## Wall-clock to 75%"):body.index("## Learning curves")]
+    rows = [line for line in section.splitlines() if line.startswith("| cup_catch |")]
+    assert len(rows) == 1 and "| 0.50 |" in rows[0] and rows[0].endswith("| num_worlds 2 (paper 1) |")
+
+
 def test_the_ratio_says_when_only_some_runs_shared_the_card(tmp_path):
     fake_run(tmp_path, "l0", "cup_catch", "laifo", [[0, 800, 900]])
     fake_run(tmp_path, "l1", "cup_catch", "laifo", [[0, 800, 900]], lane_info=[{"seed": 1}])
