@@ -270,7 +270,7 @@ def _resumed_run(args, parser):
     started (a checkpoint keeps each device's worlds apart, so a run resumes on as many devices)."""
     import json
 
-    from laifo_jax.config import Config, upgrade_config_dict
+    from laifo_jax.config import Config
 
     changed = sorted(a.dest for a in parser._actions if a.dest not in ("help", "resume", "checkpoint_every", "video_every",
                                                                       "lane_updates", "quiet", "device")
@@ -286,7 +286,7 @@ def _resumed_run(args, parser):
         raise SystemExit(f"train.py: --resume {args.resume!r}: no {path}; is it a train.py run directory?")
     options = {"num_devices": 1, "checkpoint_every": 0, "video_every": 0, "lane_updates": "vmap",
                **saved.get("run_options", {})}
-    return Config(**upgrade_config_dict(saved["config"])), saved["lanes"], saved.get("expert"), options
+    return Config.from_record(saved["config"]), saved["lanes"], saved.get("expert"), options
 
 
 def _saved_best(out_dir: str, lane: int) -> float:

@@ -21,7 +21,6 @@ steps with the same evaluation as the other algorithms.
 
 from __future__ import annotations
 
-import functools
 import time
 from typing import Callable, Optional
 
@@ -50,15 +49,16 @@ def acting(state: AgentState) -> AgentState:
     return state.replace(actor=state.extra["actor_target"])
 
 
-def bc_step(state: AgentState, batch: ExpertTransition, key: jax.Array, shift_pad: int = 0):
+def bc_step(state: AgentState, batch: ExpertTransition, key: jax.Array):
     """One Adam step of encoder + actor on the BC loss, then the target actor's Polyak step;
     the rest of the state (from `agent.init`) is left as it is. `key` draws the stacks' random
-    shifts of up to `shift_pad` pixels (0: none) and the actor's action noise."""
+    shifts (where the state's config has `augment`: up to `aug_pad` pixels) and the actor's
+    action noise."""
     cfg, nets = state.config, state.networks
     if batch.action is None:
         raise ValueError("bc_step: behaviour cloning needs expert actions; load expert data with actions.")
     k_shift, k_noise = jax.random.split(key)
-    obs = random_shift(k_shift, batch.obs, shift_pad) if shift_pad else batch.obs
+    obs = random_shift(k_shift, batch.obs, cfg.aug_pad) if cfg.augment else batch.obs
 
     def loss_fn(enc_params, actor_params):
         mu = nets.actor.apply(actor_params, nets.encoder.apply(enc_params, obs))
@@ -96,8 +96,7 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
 
     # The lanes' steps run as the trainer's updates do (`lane_updates`): vmapped conv weights
     # are grouped convolutions, slow on the GPU.
-    shift_pad = config.aug_pad if config.augment else 0
-    lanes_step = over_lanes(functools.partial(bc_step, shift_pad=shift_pad), trainer.lane_updates)
+    lanes_step = over_lanes(bc_step, trainer.lane_updates)
 
     def run_chunk(s, kk, data, n):
         def one(carry, _):

@@ -249,6 +249,12 @@ class Config:
         return cls.for_task(task_name, **{"observation": "states", "augment": False, "frame_stack": 1,
                                           **overrides})
 
+    @classmethod
+    def from_record(cls, recorded: dict) -> "Config":
+        """The Config a run, checkpoint or policy file recorded, read as what it ran
+        (`upgrade_config_dict`)."""
+        return cls(**upgrade_config_dict(recorded))
+
 
 def upgrade_config_dict(recorded: dict) -> dict:
     """A config as a run, checkpoint or policy file recorded it, in today's fields.

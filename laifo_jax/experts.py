@@ -43,7 +43,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from laifo_jax.config import EXPERT_RETURNS, Config, task_settings, upgrade_config_dict
+from laifo_jax.config import EXPERT_RETURNS, Config, task_settings
 from laifo_jax.expert_data import ExpertDataNotFound, save_expert_data
 from laifo_jax.policy import load_policy
 
@@ -202,7 +202,7 @@ def ship(run_dir: str, episodes: int = 100, out: Optional[str] = None, force: bo
     unless `force`."""
     with open(os.path.join(run_dir, "config.json")) as f:
         run = json.load(f)
-    cfg = Config(**upgrade_config_dict(run["config"]))
+    cfg = Config.from_record(run["config"])
     if cfg.algo != "rl" or cfg.observation != "states":
         raise ValueError(f"{run_dir!r} is a {cfg.algo!r} run on {cfg.observation!r}; experts come from "
                          "`train.py --algo expert` runs (DDPG on states) or `python -m laifo_jax.ppo` runs.")

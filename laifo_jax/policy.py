@@ -20,7 +20,7 @@ from flax import traverse_util
 
 from laifo_jax.agent import AgentState
 from laifo_jax.atomic import write_atomic
-from laifo_jax.config import Config, upgrade_config_dict
+from laifo_jax.config import Config
 from laifo_jax.networks import Networks
 from laifo_jax.provenance import code_version
 
@@ -100,7 +100,7 @@ def load_policy(path, task: str | None = None) -> Policy:
     if meta.get("format_version") != FORMAT_VERSION:
         raise PolicyError(f"policy file {path!r}: format_version {meta.get('format_version')}, this code "
                           f"reads {FORMAT_VERSION}.")
-    config = Config(**upgrade_config_dict(meta["config"]))
+    config = Config.from_record(meta["config"])
     if task is not None and config.task_name != task:
         raise PolicyError(f"policy file {path!r} is for task {config.task_name!r}, not {task!r}.")
     trees = {"encoder": {}, "actor": {}}

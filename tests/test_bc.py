@@ -22,8 +22,10 @@ from tests.test_train import TASK, TINY, expert_file  # noqa: F401  (fixture)
 A = 2
 
 
-def tiny_state():
-    cfg = Config(algo="bc", frame_size=16, feature_dim=8, hidden_dim=32, batch_size=8, lr=1e-3)
+def tiny_state(**overrides):
+    """A tiny BC agent, unshifted unless `augment=True` is passed: its steps can be checked by hand."""
+    cfg = Config(algo="bc", frame_size=16, feature_dim=8, hidden_dim=32, batch_size=8, lr=1e-3,
+                 **{"augment": False, **overrides})
     return cfg, agent_lib.init(cfg, jax.random.key(0), cfg.obs_shape, A)
 
 
@@ -120,16 +122,19 @@ def test_bc_train_evaluates_and_hands_on_the_target_actor():
 
 
 def test_bc_step_with_shifts_clones_the_key_s_shifted_stacks():
-    # Config.augment, as the reference's BcAgent: the step is the unshifted one on the stacks
-    # shifted by the key's offsets (its first half; the action noise draws from the second).
-    _, state = tiny_state()
+    # Config.augment (the paper's default), as the reference's BcAgent: the step is the unshifted one
+    # on the stacks shifted by the key's offsets (its first half; the action noise draws from the second).
+    assert Config(algo="bc").augment and Config(algo="bc").aug_pad == 4
+    cfg, state = tiny_state(augment=True)
     batch = fixed_batch()
     key = jax.random.key(1)
-    shifted, m = bc.bc_step(state, batch, key, shift_pad=4)
-    by_hand, m_hand = bc.bc_step(state, batch._replace(obs=random_shift(jax.random.split(key)[0], batch.obs, 4)), key)
+    shifted, m = bc.bc_step(state, batch, key)
+    unshifted = state.replace(config=cfg.replace(augment=False))
+    by_hand, m_hand = bc.bc_step(unshifted, batch._replace(obs=random_shift(jax.random.split(key)[0], batch.obs, 4)),
+                                 key)
     for x, y in zip(jax.tree_util.tree_leaves((shifted, m)), jax.tree_util.tree_leaves((by_hand, m_hand))):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
-    other, _ = bc.bc_step(state, batch, jax.random.key(2), shift_pad=4)
+    other, _ = bc.bc_step(state, batch, jax.random.key(2))
     assert any(not np.array_equal(np.asarray(x), np.asarray(y))
                for x, y in zip(jax.tree_util.tree_leaves(other.actor), jax.tree_util.tree_leaves(shifted.actor)))
 
@@ -139,12 +144,13 @@ def test_records_from_before_bc_followed_the_reference_read_as_what_they_ran():
     old = {**vars(Config(algo="bc")), "bc_augment": True}
     del old["actor_target_tau"], old["bc_objective"]
     assert upgrade_config_dict(old) == vars(Config(algo="bc", augment=True, actor_target_tau=1.0, bc_objective="nll"))
+    assert Config.from_record(old) == Config(algo="bc", augment=True, actor_target_tau=1.0, bc_objective="nll")
     assert upgrade_config_dict({**old, "bc_augment": False})["augment"] is False
     unshifted = {k: v for k, v in old.items() if k != "bc_augment"}  # before bc_augment existed
     assert upgrade_config_dict(unshifted)["augment"] is False
     laifo = {**vars(Config(algo="laifo")), "bc_augment": False}
     del laifo["actor_target_tau"], laifo["bc_objective"]
-    assert Config(**upgrade_config_dict(laifo)) == Config(algo="laifo")
+    assert Config.from_record(laifo) == Config(algo="laifo")
     today = vars(Config(algo="bc"))
     assert upgrade_config_dict(today) == today
     with pytest.raises(ValueError, match="aug_pad"):  # shifts of 0 pixels would silently be none
