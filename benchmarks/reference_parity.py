@@ -120,13 +120,11 @@ def ours_from_reference(net, kind: str) -> dict:
     raise ValueError(kind)
 
 
-NETS = {"encoder": "encoder", "actor": "actor", "critic": "critic", "critic_target": "critic_target",
-        "discriminator": "discriminator"}
-KIND = {"critic_target": "critic"}
+NETS = ("encoder", "actor", "critic", "critic_target", "discriminator")  # the same names on both sides
 
 
 def _reference_params(agent) -> dict:
-    return {ours: ours_from_reference(getattr(agent, ref), KIND.get(ours, ours)) for ours, ref in NETS.items()}
+    return {n: ours_from_reference(getattr(agent, n), "critic" if n == "critic_target" else n) for n in NETS}
 
 
 @contextlib.contextmanager
@@ -185,9 +183,7 @@ def compare(lail, utils, algo: str, setting: str, hidden: int, batch: int, updat
                          ("discriminator", cfg.discriminator_lr)):
             setattr(ref, f"{name}_opt", torch.optim.Adam(getattr(ref, name).parameters(), lr=lr, eps=eps))
     start = _reference_params(ref)
-    state = agent_lib.init(cfg, jax.random.key(seed), cfg.obs_shape, A).replace(**start)
-    state = state.replace(**{f"{n}_opt": agent_lib._ADAM.init(getattr(state, n))
-                             for n in ("encoder", "actor", "critic", "discriminator")})
+    state = agent_lib.init(cfg, jax.random.key(seed), cfg.obs_shape, A).replace(**start)  # fresh Adam states
     rng, key = np.random.default_rng(seed), jax.random.key(seed + 1)
     step = 10_000  # an update step of the reference (step % update_every == 0), std 0.91
     adam, agent_lib._ADAM = agent_lib._ADAM, optax.scale_by_adam(b1=0.9, b2=0.999, eps=eps)
