@@ -26,7 +26,8 @@ sides, the same sum; the ratio is the reference's over ours. With `--loop-frames
 side's whole training loop is timed too (`reference_loop_fps`, `our_loop_fps`): the
 measured end-to-end frames/s, replay sampling and host-device copies included. Writes
 the table into BENCHMARKS.md. The reference's modules import hydra, omegaconf and torch's TensorBoard
-writer for their training scripts only; where those are not installed, empty stand-ins
+writer for their training scripts only (and the LAIfO branch's lail.py torchvision, for its
+pretrained encoders); where those are not installed, empty stand-ins
 are put in sys.modules so that the agent module imports.
 """
 
@@ -61,6 +62,10 @@ def _stand_ins():
         tb = types.ModuleType("torch.utils.tensorboard")
         tb.SummaryWriter = object
         sys.modules["torch.utils.tensorboard"] = tb
+    if "torchvision" not in sys.modules and importlib.util.find_spec("torchvision") is None:
+        tv = types.ModuleType("torchvision")  # the LAIfO branch's lail.py imports it for pretrained encoders
+        tv.transforms = types.ModuleType("torchvision.transforms")
+        sys.modules.update({"torchvision": tv, "torchvision.transforms": tv.transforms})
 
 
 def _drqv2_arguments(dev: str) -> dict:

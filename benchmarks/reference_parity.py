@@ -10,7 +10,8 @@ task) at small sizes (`--batch`, `--hidden`), on the CPU. Ours gets its initial 
 the gradient penalty's interpolation weights and the two clipped actor samples are drawn
 from the keys `laifo_jax.update` splits, then handed to the reference through its
 `torch.rand` and `_standard_normal` calls. Random shifts are off on both sides (the shift
-itself is checked against torch's grid_sample in tests/test_networks.py), so what is
+itself is checked against a NumPy re-statement of the reference's grid_sample shift in
+tests/test_networks.py), so what is
 compared is the rest of the update: the order of its steps, the reward from the updated
 discriminator, the losses, their gradients and the Adam steps.
 
@@ -22,7 +23,8 @@ Each `--updates` (default 2) runs on fresh random batches, in two settings:
 Printed per network: the largest difference between the two sides' parameters after the
 updates, over the largest move the updates made (0 would be equal; float32 rounding through
 convolutions computed in another order gives about 1e-5 to 1e-3), and the metrics both log.
-Exits non-zero if a metric differs by more than `--metric-tolerance` (relative), or a network's
+Exits non-zero if a metric differs by more than `--metric-tolerance` (relative to the reference's
+value, or absolute where that is below 1), or a network's
 relative parameter difference in the `grads` setting passes `--tolerance`. Not judged, only
 printed: the `adam` setting's parameters, where a gradient near Adam's epsilon turns a rounding
 difference into a sign and so into a whole step; and the critic target's, whose moves (tau, 0.01,
@@ -35,7 +37,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-import types
 
 import common  # noqa: F401  (first: puts the repository root on sys.path)
 import jax
@@ -58,13 +59,6 @@ def _reference_module(reference_dir: str):
     import reference  # benchmarks/reference.py: stand-ins for the reference's training-script imports
 
     reference._stand_ins()
-    if "torchvision" not in sys.modules:  # lail.py imports torchvision.transforms for its pretrained encoders
-        try:
-            import torchvision  # noqa: F401
-        except ImportError:
-            tv = types.ModuleType("torchvision")
-            tv.transforms = types.ModuleType("torchvision.transforms")
-            sys.modules.update({"torchvision": tv, "torchvision.transforms": tv.transforms})
     sys.path.insert(0, reference_dir)
     try:
         from agents import lail
@@ -221,7 +215,7 @@ def main(argv=None) -> int:
     p.add_argument("--tolerance", type=float, default=1e-2,
                    help="the largest relative parameter difference (grads setting) that passes")
     p.add_argument("--metric-tolerance", type=float, default=1e-4,
-                   help="the largest relative metric difference that passes")
+                   help="the largest metric difference, over max(|reference|, 1), that passes")
     args = p.parse_args(argv)
     jax.config.update("jax_default_matmul_precision", "highest")  # float32 on both sides
     lail, utils = _reference_module(args.reference_dir)
