@@ -11,6 +11,11 @@
 #                                                          # in one process), detached; a run that fails does
 #                                                          # not stop the next (`alone TASK laifo patchail --
 #                                                          # --frames 30000`: the ratio from runs each alone)
+#   bash results/run.sh versus TASK ALGO "OPTIONS_A" "OPTIONS_B"  # an ablation: the expert videos, then
+#                                                          # ALGO under each set of options, side by side in
+#                                                          # the same minute (runs ..._gpu_TIME_a and _b),
+#                                                          # detached (`versus cartpole_balance laifo
+#                                                          # "--num-worlds 1" "--num-worlds 2"`)
 #   bash results/run.sh ppo TASK [TASK ...] [-- OPTIONS]   # PPO state experts (laifo_jax.ppo: the humanoids,
 #                                                          # whose DDPG expert takes GPU hours), one after
 #                                                          # another, each alone, detached, then shipped there
@@ -46,10 +51,18 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 base=${LAIFO_RUNS:-/tmp/laifo_runs}  # LAIFO_RUNS: elsewhere (the tests)
 # One run, in the foreground; no evaluation videos: what comes back from a lent machine is the small files.
-one() {  # TASK ALGO MEM_FRACTION STARTED [train.py options]
-  local task=$1 algo=$2 mem=$3 started=$4; shift 4
+one() {  # TASK ALGO MEM_FRACTION STARTED [train.py options]; its log is named after its run
+  local task=$1 algo=$2 mem=$3 run=${1}_${2}_gpu_$4; shift 4
   XLA_PYTHON_CLIENT_MEM_FRACTION=$mem python train.py --env "$task" --algo "$algo" "$@" --device gpu \
-    --video-every 0 --out-dir "$base/runs/${task}_${algo}_gpu_$started" > "$base/logs/${task}_${algo}.log" 2>&1
+    --video-every 0 --out-dir "$base/runs/$run" > "$base/logs/$run.log" 2>&1
+}
+# The task's expert videos, rendered once, unless every ALGO learns from the task reward alone (DrQ-v2, the
+# state-based expert).
+render_for() {  # TASK ALGO...
+  local task=$1 algo; shift
+  for algo in "$@"; do
+    case $algo in drqv2|expert) ;; *) XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task"; return ;; esac
+  done
 }
 # tar -czf ARCHIVE ...: files being written atomically ('*.tmp', a policy mid-save) left out; status 1,
 # "file changed as we read it" (a run appending to its logs), is an archive still whole for the rest,
@@ -112,6 +125,18 @@ alone)  # TASK ALGO [ALGO ...] [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 
   # the card to one process (its seeds mapped in it), 0.15 left for Warp and the CUDA context
   setsid nohup bash "$0" after_render "$task" 0.85 "$options" in_turn "${algos[@]}" > "$base/logs/alone_$task.log" 2>&1 < /dev/null &
   echo "started $task: expert videos, then ${algos[*]} one after another, each alone on the card; logs in $base/logs" ;;
+versus)  # TASK ALGO "OPTIONS_A" "OPTIONS_B"
+  task=${2:?task}; algo=${3:?algo}; [ $# -eq 5 ] || { echo "versus: TASK ALGO \"OPTIONS_A\" \"OPTIONS_B\"," \
+    "each set of train.py options quoted as one argument" >&2; exit 2; }
+  mkdir -p "$base/logs"
+  # two processes of the card's 0.85 (see `alone`): 0.4 each
+  setsid nohup bash "$0" versus_run "$task" "$algo" "$4" "$5" > "$base/logs/versus_$task.log" 2>&1 < /dev/null &
+  echo "started $task: expert videos, then $algo with \"$4\" beside $algo with \"$5\"; logs in $base/logs" ;;
+versus_run)  # internal: TASK ALGO "OPTIONS_A" "OPTIONS_B"
+  task=$2; algo=$3
+  render_for "$task" "$algo"
+  started=$(date -u +%Y%m%d_%H%M)
+  one "$task" "$algo" 0.4 "${started}_a" $4 & one "$task" "$algo" 0.4 "${started}_b" $5 & wait ;;
 ppo)  # TASK [TASK ...] [-- laifo_jax.ppo options, for every task]: one after another, each alone on the card
   tasks_and_options "${@:2}"; [ ${#tasks[@]} -gt 0 ] || { echo "ppo: name at least one task" >&2; exit 2; }
   mkdir -p "$base/logs" "$base/runs"
@@ -137,9 +162,7 @@ ppo_ship)  # internal: TASK RUN_DIR [options]. A run that ends (not one stopped)
 after_render)  # internal: TASK MEM_FRACTION "OPTIONS" together|in_turn ALGO...: the expert videos, then the
   # runs, together under one start time or one after another, each under its own
   task=$2; mem=$3; options=$4; mode=$5; shift 5
-  for algo in "$@"; do  # DrQ-v2 and the state-based expert learn from the task reward alone
-    case $algo in drqv2|expert) ;; *) XLA_PYTHON_CLIENT_MEM_FRACTION=0.5 python -m laifo_jax.experts render "$task"; break ;; esac
-  done
+  render_for "$task" "$@"
   if [ "$mode" = together ]; then
     started=$(date -u +%Y%m%d_%H%M)
     for algo in "$@"; do one "$task" "$algo" "$mem" "$started" $options & done

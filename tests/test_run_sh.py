@@ -3,7 +3,7 @@ newest checkpoint and small files in parts, a few per call; `bring` joins them h
 `send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
 stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
 `ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered (and
-`alone` its runs one after another; `ppo` a PPO expert that `watch` waits for); a `collect` neither fails nor
+`alone` its runs one after another, `versus` one algo under two settings side by side; `ppo` a PPO expert that `watch` waits for); a `collect` neither fails nor
 packs half-written files while runs write, counts Warp's overflow warnings in each log, and a
 failed one does not end a `watch`."""
 
@@ -183,6 +183,28 @@ def test_ratio_renders_the_expert_videos_before_starting_laifo_and_patchail_toge
         assert " ".join(r[5:9]) == "--seed 1 --num-worlds 2", r
     out_dirs = [r[r.index("--out-dir") + 1] for r in runs]
     assert out_dirs[0].split("_gpu_")[1] == out_dirs[1].split("_gpu_")[1], out_dirs
+
+
+def test_versus_runs_one_algo_under_two_settings_side_by_side_after_the_expert_videos(tmp_path):
+    """`versus TASK ALGO "A" "B"` (an ablation): the videos first, then two runs of ALGO started in the
+    same minute, one with each set of options, each under a name and log of its own."""
+    render, *runs = python_calls(tmp_path, 'versus cartpole_balance laifo "--num-seeds 4 --num-worlds 1" '
+                                 '"--num-seeds 4 --num-worlds 2"', 3)
+    assert render == "0.5 -m laifo_jax.experts render cartpole_balance"
+    runs = sorted(r.split() for r in runs)
+    assert [r[:7] for r in runs] == [["0.4", "train.py", "--env", "cartpole_balance", "--algo", "laifo", "--num-seeds"]] * 2
+    assert [" ".join(r[8:10]) for r in runs] == ["--num-worlds 1", "--num-worlds 2"]
+    out_dirs = sorted(r[r.index("--out-dir") + 1] for r in runs)
+    assert out_dirs[0][:-2] == out_dirs[1][:-2] and [d[-2:] for d in out_dirs] == ["_a", "_b"], out_dirs
+    for d in out_dirs:  # the stand-in writes nothing, but the shell made each run's log
+        assert (tmp_path / "logs" / f"{os.path.basename(d)}.log").exists()
+
+
+def test_versus_needs_each_set_of_options_quoted_as_one_argument(tmp_path):
+    out = subprocess.run(["bash", RUN_SH, "versus", "cartpole_balance", "laifo", "--num-worlds", "1", "--num-worlds", "2"],
+                         env={**os.environ, "LAIFO_RUNS": str(tmp_path)}, capture_output=True, text=True)
+    assert out.returncode == 2 and "each set of train.py options quoted as one argument" in out.stderr, out.stderr
+    assert not (tmp_path / "logs").exists()
 
 
 def test_alone_renders_the_expert_videos_then_gives_the_card_to_one_run(tmp_path):
