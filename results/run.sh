@@ -126,8 +126,10 @@ alone)  # TASK ALGO [ALGO ...] [-- OPTIONS], e.g. -- --num-seeds 3 --num-worlds 
   setsid nohup bash "$0" after_render "$task" 0.85 "$options" in_turn "${algos[@]}" > "$base/logs/alone_$task.log" 2>&1 < /dev/null &
   echo "started $task: expert videos, then ${algos[*]} one after another, each alone on the card; logs in $base/logs" ;;
 versus)  # TASK ALGO "OPTIONS_A" "OPTIONS_B"
-  task=${2:?task}; algo=${3:?algo}; [ $# -eq 5 ] || { echo "versus: TASK ALGO \"OPTIONS_A\" \"OPTIONS_B\"," \
-    "each set of train.py options quoted as one argument" >&2; exit 2; }
+  task=${2:?task}; algo=${3:?algo}; ok=$(( $# == 5 ))
+  for o in "${@:4}"; do case $o in ""|-*) ;; *) ok=0 ;; esac; done  # train.py's options all start with -
+  [ $ok = 1 ] || { echo "versus: TASK ALGO \"OPTIONS_A\" \"OPTIONS_B\", each set of train.py options" \
+    "quoted as one argument" >&2; exit 2; }
   mkdir -p "$base/logs"
   # two processes of the card's 0.85 (see `alone`): 0.4 each
   setsid nohup bash "$0" versus_run "$task" "$algo" "$4" "$5" > "$base/logs/versus_$task.log" 2>&1 < /dev/null &

@@ -200,8 +200,10 @@ def test_versus_runs_one_algo_under_two_settings_side_by_side_after_the_expert_v
         assert (tmp_path / "logs" / f"{os.path.basename(d)}.log").exists()
 
 
-def test_versus_needs_each_set_of_options_quoted_as_one_argument(tmp_path):
-    out = subprocess.run(["bash", RUN_SH, "versus", "cartpole_balance", "laifo", "--num-worlds", "1", "--num-worlds", "2"],
+@pytest.mark.parametrize("options", [["--num-worlds", "1"], ["--num-worlds", "1", "--num-worlds", "2"]])
+def test_versus_needs_each_set_of_options_quoted_as_one_argument(tmp_path, options):
+    """Unquoted options start nothing: not even two words, which would pass as two sets."""
+    out = subprocess.run(["bash", RUN_SH, "versus", "cartpole_balance", "laifo", *options],
                          env={**os.environ, "LAIFO_RUNS": str(tmp_path)}, capture_output=True, text=True)
     assert out.returncode == 2 and "each set of train.py options quoted as one argument" in out.stderr, out.stderr
     assert not (tmp_path / "logs").exists()
