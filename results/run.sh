@@ -52,7 +52,7 @@ cd "$(dirname "$0")/.."
 base=${LAIFO_RUNS:-/tmp/laifo_runs}  # LAIFO_RUNS: elsewhere (the tests)
 # One run, in the foreground; no evaluation videos: what comes back from a lent machine is the small files.
 one() {  # TASK ALGO MEM_FRACTION STARTED [train.py options]; its log is named after its run
-  local task=$1 algo=$2 mem=$3 run=${1}_${2}_gpu_$4; shift 4
+  local task=$1 algo=$2 mem=$3; local run=${task}_${algo}_gpu_$4; shift 4
   XLA_PYTHON_CLIENT_MEM_FRACTION=$mem python train.py --env "$task" --algo "$algo" "$@" --device gpu \
     --video-every 0 --out-dir "$base/runs/$run" > "$base/logs/$run.log" 2>&1
 }

@@ -3,9 +3,10 @@ newest checkpoint and small files in parts, a few per call; `bring` joins them h
 `send` splits the run again and each part's `place.sh` rebuilds it, byte for byte. `watch`
 stops once no run is left, `bc`/`experts` hand the options after `--` to every run, and
 `ratio` starts LAIfO and PatchAIL-W together only after the expert videos are rendered (and
-`alone` its runs one after another, `versus` one algo under two settings side by side; `ppo` a PPO expert that `watch` waits for); a `collect` neither fails nor
-packs half-written files while runs write, counts Warp's overflow warnings in each log, and a
-failed one does not end a `watch`."""
+`alone` its runs one after another, `versus` one algo under two settings side by side; `ppo`
+a PPO expert that `watch` waits for); a `collect` neither fails nor packs half-written files
+while runs write, counts Warp's overflow warnings in each log, and a failed one does not end a
+`watch`."""
 
 import contextlib
 import filecmp
