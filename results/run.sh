@@ -30,6 +30,9 @@
 #                                                          # 15-MiB parts: the next N not yet handed -> DIR
 #   bash results/run.sh bring DEST DIR [DIR ...]           # here: the carried parts -> DEST/RUN
 #   bash results/run.sh send RUN_DIR PARTS                 # here: RUN_DIR -> PARTS/K/ (45 MiB each)
+#   bash results/run.sh recut DIR [SIZE]                   # here: ../shared/device/bundle.sh's parts in DIR
+#                                                          # (.device) cut again to SIZE (45M), to be carried
+#                                                          # beside this tree in calls of at most 64 MiB
 #   bash results/run.sh stop                               # kill -9 (a SIGTERM'd run checkpoints first)
 # Carrying a run to the next lent machine (a pixel lane's checkpoint is 0.1-0.3 GB, its replay kept as
 # joint positions): `carry` on the GPU, call after call until every part is out; here
@@ -272,6 +275,32 @@ PLACE
   done
   rm "$parts/SHA256"
   echo "$run: $n part(s) in $parts/1..$n; on the GPU, one call each: source $parts/K/place.sh" ;;
+recut)  # here: DIR [SIZE]; bundle.sh cuts 60-MiB parts, over a call's 64 MiB with this tree beside them
+  dir=${2:?dir, e.g. .device}; size=${3:-45M}
+  [ -f "$dir/SHA256" ] || { echo "recut: no $dir/SHA256; build the bundle first: bash ../shared/device/bundle.sh" >&2; exit 1; }
+  tmp=$(mktemp -d "$dir/.recut.XXXXXX"); trap 'rm -rf "$tmp"' EXIT
+  # the parts in the order they were cut (part_9 before part_10; p10 would sort before p2)
+  mapfile -t cut_parts < <(find "$dir" -mindepth 2 -maxdepth 2 -path "$dir/p*/part_*" \
+    | awk -F/ '{print $NF "\t" $0}' | sort -V | cut -f2)
+  [ ${#cut_parts[@]} -gt 0 ] && cat "${cut_parts[@]}" > "$tmp/bundle.tar.xz"
+  if [ ! -f "$tmp/bundle.tar.xz" ] \
+     || [ "$(sha256sum "$tmp/bundle.tar.xz" | cut -d' ' -f1)" != "$(cat "$dir/SHA256")" ]; then
+    echo "recut: the parts in $dir do not join into the bundle of $dir/SHA256 (a part missing or from" \
+      "another build); build it again: bash ../shared/device/bundle.sh" >&2; exit 1
+  fi
+  cp "$(ls "$dir"/p*/stage.sh | head -n 1)" "$tmp/stage.sh"
+  (cd "$tmp" && split -b "$size" -d -a 2 bundle.tar.xz part_ && rm bundle.tar.xz)
+  n=$(ls "$tmp"/part_* | wc -l); i=1
+  for f in "$tmp"/part_*; do
+    mkdir "$tmp/new_p$i"; mv "$f" "$tmp/new_p$i/"; cp "$tmp/stage.sh" "$dir/SHA256" "$tmp/new_p$i/"
+    echo "$n" > "$tmp/new_p$i/NPARTS"; i=$((i + 1))
+  done
+  # the old parts go only once every new one is whole; from here on a stopped recut leaves both in $tmp
+  trap - EXIT; mkdir "$tmp/old"; mv "$dir"/p* "$tmp/old/"
+  for ((i = 1; i <= n; i++)); do mv "$tmp/new_p$i" "$dir/p$i"; done
+  rm -rf "$tmp"
+  du -sh "$dir"/p*
+  echo "carry each of $dir/p1 .. $dir/p$n in its own call, back to back: source $dir/pK/stage.sh" ;;
 stop)
   pkill -9 -f "train.py --env|laifo_jax.ppo --env" || true ;;
 *)

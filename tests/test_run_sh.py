@@ -6,7 +6,7 @@ stops once no run is left, `bc`/`experts` hand the options after `--` to every r
 `alone` its runs one after another, `versus` one algo under two settings side by side; `ppo`
 a PPO expert that `watch` waits for); a `collect` neither fails nor packs half-written files
 while runs write, counts Warp's overflow warnings in each log, and a failed one does not end a
-`watch`."""
+`watch`. Here, `recut` cuts the package bundle into parts that fit a call."""
 
 import contextlib
 import filecmp
@@ -324,3 +324,51 @@ def test_collect_counts_warp_overflow_warnings_and_keeps_them_out_of_the_tail(tm
     a, b = out.split("== ")[1:]
     assert "!! 5 Warp overflow warnings" in a and "frame 10,000\nframe 20,000" in a and "please increase" not in a
     assert "!!" not in b
+
+
+def fake_bundle(root, n_parts, part_bytes):
+    """A bundle as ../shared/device/bundle.sh leaves it: ROOT/pK/part_{K-1} with stage.sh, NPARTS and
+    SHA256 beside each, the SHA256 of the joined parts also in ROOT; returns the joined bytes."""
+    parts = [os.urandom(part_bytes) for _ in range(n_parts)]
+    whole = b"".join(parts)
+    digest = subprocess.run(["sha256sum"], input=whole, capture_output=True).stdout.split()[0].decode()
+    root.mkdir()
+    (root / "SHA256").write_text(digest + "\n")
+    for k, data in enumerate(parts, 1):
+        d = root / f"p{k}"
+        d.mkdir()
+        (d / f"part_{k - 1}").write_bytes(data)
+        (d / "stage.sh").write_text("# stage\n")
+        (d / "NPARTS").write_text(f"{n_parts}\n")
+        (d / "SHA256").write_text(digest + "\n")
+    return whole
+
+
+def test_recut_cuts_the_bundle_into_smaller_parts_that_join_into_it(tmp_path):
+    """bundle.sh's 60-MiB parts do not fit a call beside the working tree: `recut` cuts them again,
+    each new part with its stage.sh, the bundle's SHA256 and the new count. Ten parts: p10 must
+    join last, though it sorts before p2."""
+    dev = tmp_path / ".device"
+    whole = fake_bundle(dev, 10, 700)
+    sh(f"bash {RUN_SH} recut {dev} 2K", tmp_path)
+    assert sorted(os.listdir(dev)) == ["SHA256", "p1", "p2", "p3", "p4"]  # 7000 bytes in 2-KiB parts
+    joined = b""
+    for k in range(1, 5):
+        d = dev / f"p{k}"
+        (part,) = [f for f in os.listdir(d) if f.startswith("part_")]
+        assert sorted(os.listdir(d)) == ["NPARTS", "SHA256", part, "stage.sh"]
+        assert (d / "NPARTS").read_text() == "4\n" and (d / "SHA256").read_text() == (dev / "SHA256").read_text()
+        assert (d / "stage.sh").read_text() == "# stage\n"
+        joined += (d / part).read_bytes()
+    assert joined == whole
+
+
+def test_recut_refuses_parts_that_do_not_make_the_bundle_and_keeps_them(tmp_path):
+    dev = tmp_path / ".device"
+    fake_bundle(dev, 3, 500)
+    os.remove(dev / "p2" / "part_1")
+    kept = tmp_path / "kept"
+    shutil.copytree(dev, kept)
+    out = subprocess.run(["bash", RUN_SH, "recut", str(dev), "200"], capture_output=True, text=True)
+    assert out.returncode != 0 and "do not join into the bundle" in out.stderr and "bundle.sh" in out.stderr
+    same_tree(kept, dev)  # nothing cut, nothing removed, no scratch folder left
