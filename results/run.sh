@@ -59,6 +59,17 @@ one() {  # TASK ALGO MEM_FRACTION STARTED [train.py options]; its log is named a
   XLA_PYTHON_CLIENT_MEM_FRACTION=$mem python train.py --env "$task" --algo "$algo" "$@" --device gpu \
     --video-every 0 --out-dir "$base/runs/$run" > "$base/logs/$run.log" 2>&1
 }
+# FILE cut into SIZE parts, the Kth in PREFIX<K>/ beside NPARTS and SHA256 (of FILE, given: the callers
+# have it), for a lent machine to join one call at a time; FILE goes.
+cut_into_calls() {  # FILE SIZE PREFIX SHA256
+  local file=$1 size=$2 prefix=$3 sum=$4 n i=1 f
+  split -b "$size" -d -a 2 "$file" "$file.part_" && rm "$file"
+  n=$(ls "$file".part_* | wc -l)
+  for f in "$file".part_*; do
+    mkdir -p "$prefix$i"; mv "$f" "$prefix$i/part_${f##*.part_}"
+    echo "$sum" > "$prefix$i/SHA256"; echo "$n" > "$prefix$i/NPARTS"; i=$((i + 1))
+  done
+}
 # The task's expert videos, rendered once, unless every ALGO learns from the task reward alone (DrQ-v2, the
 # state-based expert).
 render_for() {  # TASK ALGO...
@@ -255,11 +266,10 @@ bring)  # here: DEST DIR... (the fetched dirs holding RUN.part_NN and RUN.SHA256
 send)  # here: RUN_DIR PARTS_DIR
   src=${2:?run dir}; parts=${3:?parts dir}; run=$(basename "$src"); rm -rf "$parts"; mkdir -p "$parts"
   tar -cf "$parts/run.tar" -C "$(dirname "$src")" "$run"
-  (cd "$parts" && split -b 45M -d -a 1 run.tar part_ && sha256sum run.tar | cut -d' ' -f1 > SHA256 && rm run.tar)
-  n=$(ls "$parts"/part_* | wc -l)
-  for f in "$parts"/part_*; do
-    d="$parts/$(( ${f##*_} + 1 ))"; mkdir -p "$d"; mv "$f" "$d/"; cp "$parts/SHA256" "$d/"
-    echo "$run" > "$d/RUN"; echo "$n" > "$d/NPARTS"
+  cut_into_calls "$parts/run.tar" 45M "$parts/" "$(sha256sum "$parts/run.tar" | cut -d' ' -f1)"
+  n=$(cat "$parts/1/NPARTS")
+  for d in "$parts"/*/; do
+    echo "$run" > "$d/RUN"
     cat > "$d/place.sh" <<'PLACE'
 # Sourced on the GPU machine, one part per call; the last rebuilds /tmp/laifo_runs/runs/RUN.
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"; run=$(cat "$here/RUN"); b=${LAIFO_RUNS:-/tmp/laifo_runs}
@@ -273,7 +283,6 @@ else
 fi
 PLACE
   done
-  rm "$parts/SHA256"
   echo "$run: $n part(s) in $parts/1..$n; on the GPU, one call each: source $parts/K/place.sh" ;;
 recut)  # here: DIR [SIZE]; bundle.sh cuts 60-MiB parts, over a call's 64 MiB with this tree beside them
   dir=${2:?dir, e.g. .device}; size=${3:-45M}
@@ -283,18 +292,14 @@ recut)  # here: DIR [SIZE]; bundle.sh cuts 60-MiB parts, over a call's 64 MiB wi
   mapfile -t cut_parts < <(find "$dir" -mindepth 2 -maxdepth 2 -path "$dir/p*/part_*" \
     | awk -F/ '{print $NF "\t" $0}' | sort -V | cut -f2)
   [ ${#cut_parts[@]} -gt 0 ] && cat "${cut_parts[@]}" > "$tmp/bundle.tar.xz"
-  if [ ! -f "$tmp/bundle.tar.xz" ] \
-     || [ "$(sha256sum "$tmp/bundle.tar.xz" | cut -d' ' -f1)" != "$(cat "$dir/SHA256")" ]; then
+  sum=$(cat "$dir/SHA256")
+  if [ ! -f "$tmp/bundle.tar.xz" ] || [ "$(sha256sum "$tmp/bundle.tar.xz" | cut -d' ' -f1)" != "$sum" ]; then
     echo "recut: the parts in $dir do not join into the bundle of $dir/SHA256 (a part missing or from" \
       "another build); build it again: bash ../shared/device/bundle.sh" >&2; exit 1
   fi
-  cp "$(ls "$dir"/p*/stage.sh | head -n 1)" "$tmp/stage.sh"
-  (cd "$tmp" && split -b "$size" -d -a 2 bundle.tar.xz part_ && rm bundle.tar.xz)
-  n=$(ls "$tmp"/part_* | wc -l); i=1
-  for f in "$tmp"/part_*; do
-    mkdir "$tmp/new_p$i"; mv "$f" "$tmp/new_p$i/"; cp "$tmp/stage.sh" "$dir/SHA256" "$tmp/new_p$i/"
-    echo "$n" > "$tmp/new_p$i/NPARTS"; i=$((i + 1))
-  done
+  cut_into_calls "$tmp/bundle.tar.xz" "$size" "$tmp/new_p" "$sum"
+  n=$(cat "$tmp/new_p1/NPARTS"); stage=$(ls "$dir"/p*/stage.sh | head -n 1)
+  for ((i = 1; i <= n; i++)); do cp "$stage" "$tmp/new_p$i/"; done
   # the old parts go only once every new one is whole; from here on a stopped recut leaves both in $tmp
   trap - EXIT; mkdir "$tmp/old"; mv "$dir"/p* "$tmp/old/"
   for ((i = 1; i <= n; i++)); do mv "$tmp/new_p$i" "$dir/p$i"; done
