@@ -275,6 +275,24 @@ def _tails(lanes: list[Lane], x: str):
 _PLOT_OF = {"pixels": ("from pixels", ""), "states": ("from states", "_states")}
 
 
+def _legend_below(fig, handles, labels) -> float:
+    """The legend below the plots, not over them (a task with many rows has a legend taller than an
+    axis): in two columns where they fit the figure's width, else in one, the figure widened to it if
+    a label is wider still; the figure grows by the legend's height, which is returned (inches)."""
+    width, height = fig.get_size_inches()
+    for ncol in (2, 1):
+        legend_in = 0.2 * -(-len(labels) // ncol)  # inches: 0.2 per row
+        fig.set_size_inches(width, height + legend_in)
+        legend = fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
+        legend_width = legend.get_window_extent(fig.canvas.get_renderer()).width / fig.dpi
+        if legend_width <= width:
+            return legend_in
+        legend.remove()
+    fig.set_size_inches(legend_width + 0.2, height + legend_in)
+    fig.legend(handles, labels, loc="lower center", ncol=1, fontsize=8, frameon=False)
+    return legend_in
+
+
 def plot(lanes: list[Lane], out_dir: str) -> list[str]:
     import matplotlib
 
@@ -328,13 +346,9 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
         bottom, top = zip(*(ax.get_ylim() for ax in axes))
         for ax in axes:  # one return scale for both
             ax.set_ylim(min(bottom), max(top))
-        # below the plots, not over them: a task with many rows has a legend taller than an axis
-        handles, labels = axes[0].get_legend_handles_labels()
-        legend_in = 0.2 * -(-len(labels) // 2)  # inches: 0.2 per row of two entries
-        fig.set_size_inches(11, 4 + legend_in)
-        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
+        legend_in = _legend_below(fig, *axes[0].get_legend_handles_labels())
         fig.suptitle(f"{task}, {_PLOT_OF[observation][0]}")
-        fig.tight_layout(rect=(0, legend_in / (4 + legend_in) + 0.01, 1, 1))
+        fig.tight_layout(rect=(0, legend_in / fig.get_figheight() + 0.01, 1, 1))
         path = os.path.join(out_dir, f"{task}{_PLOT_OF[observation][1]}.png")
         fig.savefig(path + ".tmp.png", dpi=100)
         os.replace(path + ".tmp.png", path)

@@ -306,3 +306,22 @@ def test_report_carries_the_hand_written_account_of_gaps(tmp_path):
     body = report.build(str(tmp_path))
     assert "## Gaps investigated\n\nFrom `gaps.md` (written by hand, not generated).\n\n" \
            "- **cartpole_swingup, laifo**: one seed.\n\n## Learning curves" in body
+
+
+@pytest.mark.parametrize("label_chars, columns", [(40, 2), (120, 1), (400, 1)])
+def test_plot_legend_lies_inside_the_figure_in_two_columns_where_they_fit(label_chars, columns):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(11, 4))
+    for i in range(5):
+        ax.plot([0, 1], [i, i], label=f"{i}" + "x" * (label_chars - 1))
+    legend_in = report._legend_below(fig, *ax.get_legend_handles_labels())
+    legend, = fig.legends
+    box = legend.get_window_extent(fig.canvas.get_renderer())
+    assert legend._ncols == columns
+    assert legend_in == pytest.approx(0.2 * -(-5 // columns))  # the figure grew by the legend's rows
+    assert fig.get_figheight() == pytest.approx(4 + legend_in)
+    assert 0 <= box.x0 and box.x1 <= fig.bbox.width  # no label cut off at the figure's edges
+    plt.close(fig)
