@@ -285,11 +285,11 @@ def _legend_below(fig, handles, labels) -> float:
         fig.set_size_inches(width, height + legend_in)
         legend = fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
         legend_width = legend.get_window_extent(fig.canvas.get_renderer()).width / fig.dpi
-        if legend_width <= width:
-            return legend_in
+        if legend_width <= width or ncol == 1:
+            break
         legend.remove()
-    fig.set_size_inches(legend_width + 0.2, height + legend_in)
-    fig.legend(handles, labels, loc="lower center", ncol=1, fontsize=8, frameon=False)
+    if legend_width > width:  # the legend stays centred below: only the figure's width changes
+        fig.set_size_inches(legend_width + 0.2, height + legend_in)
     return legend_in
 
 

@@ -10,6 +10,7 @@ while runs write, counts Warp's overflow warnings in each log, and a failed one 
 
 import contextlib
 import filecmp
+import hashlib
 import os
 import shutil
 import subprocess
@@ -331,7 +332,7 @@ def fake_bundle(root, n_parts, part_bytes):
     SHA256 beside each, the SHA256 of the joined parts also in ROOT; returns the joined bytes."""
     parts = [os.urandom(part_bytes) for _ in range(n_parts)]
     whole = b"".join(parts)
-    digest = subprocess.run(["sha256sum"], input=whole, capture_output=True).stdout.split()[0].decode()
+    digest = hashlib.sha256(whole).hexdigest()
     root.mkdir()
     (root / "SHA256").write_text(digest + "\n")
     for k, data in enumerate(parts, 1):
