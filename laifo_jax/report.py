@@ -13,6 +13,7 @@ among that task and algorithm's runs on any card. Writes
 frames reached of the paper's budget, return normalised by the expert, frames and wall-clock to
 75% of the expert return, LAIfO's wall-clock to it over PatchAIL-W's, card,
 date, and the values the row ran with that differ from the paper's protocol for its task;
+how far each of the paper's pixel algorithms has run on each of its 13 tasks, and where not at all;
 `results/gaps.md`, the hand-written account of gaps investigated, if there is one;
 each run's exact commands below the table) and `results/plots/TASK.png` for the agents that
 learn from pixels and `TASK_states.png` for those on states (return vs frames and vs wall-clock,
@@ -425,6 +426,37 @@ def _shared_card(laifo: list[Lane], patchail: list[Lane]) -> str:
     return "side by side" if all(overlaps) else "each alone" if not any(overlaps) else "partly side by side"
 
 
+# The paper's algorithms from pixels (table_V-IfO and table_V-IL), as the coverage section names them.
+_PIXEL_ALGOS = {"laifo": "LAIfO", "lail": "LAIL", "patchail": "PatchAIL-W", "bc": "BC"}
+
+
+def coverage(lanes: list[Lane]) -> list[str]:
+    """How far each of the paper's pixel algorithms has got on each of its 13 tasks: per task run, its
+    lanes (every card and setting) and the furthest evaluation any reached, of the paper's budget; then
+    the tasks not run. The table has no row for what never ran."""
+    lines = ["## Coverage of the paper's pixel tables", "",
+             "Per algorithm of table_V-IfO and table_V-IL, the paper's tasks it has run on (lanes of every card "
+             "and setting; the furthest evaluation any reached, of the paper's budget: frames, BC's gradient "
+             "steps) and those it has not.", ""]
+    ran_on = {}
+    for algo, name in _PIXEL_ALGOS.items():
+        by_task = {task: [lane for lane in lanes if lane.task == task and lane.algo == algo] for task in EXPERT_RETURNS}
+        ran_on[algo] = {task for task, mine in by_task.items() if mine}
+        ran, whole = [], 0
+        for task in (task for task in EXPERT_RETURNS if by_task[task]):
+            budget = getattr(Config.for_task(task, algo=RUN_ALGOS[algo][0]), _budget_field(algo))
+            reached = [int(lane.frames[-1]) for lane in by_task[task]]
+            whole += sum(r >= budget for r in reached)
+            ran.append(f"{task} {len(reached)} lane{'s' * (len(reached) != 1)} to {max(reached):,} of {budget:,}")
+        missing = [task for task in EXPERT_RETURNS if task not in ran_on[algo]]
+        lines.append(f"- **{name}**: {len(ran)} of {len(EXPERT_RETURNS)} tasks, {whole} lane{'s' * (whole != 1)} "
+                     f"at the paper's budget" + (f": {'; '.join(ran)}" if ran else "")
+                     + (f". Not run: {', '.join(missing)}." if missing else "."))
+    both = [task for task in EXPERT_RETURNS if task in ran_on["laifo"] & ran_on["lail"]]
+    return lines + ["", f"LAIfO and LAIL have both run on {len(both)} of the paper's {len(EXPERT_RETURNS)} tasks"
+                    + (f" ({', '.join(both)})." if both else "."), ""]
+
+
 def gaps_section(root: str) -> list[str]:
     """`root/gaps.md`, written by hand, as its own section: what was investigated where a row
     is far from the paper. Prose only; the figures it quotes come from the runs' CSVs above."""
@@ -457,6 +489,7 @@ def build(root: str) -> str:
         "the lanes that got there; wall-clock counts from the start of training, evaluations included.", "",
         table(table_rows),
         *wallclock_ratios(table_rows),
+        *coverage(lanes),
         *gaps_section(root),
         "## Learning curves", "",
         *[f"![{os.path.basename(p)[:-4]}](plots/{os.path.basename(p)})" for p in plots], "",

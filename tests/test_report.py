@@ -325,3 +325,31 @@ def test_plot_legend_lies_inside_the_figure_in_two_columns_where_they_fit(label_
     assert fig.get_figheight() == pytest.approx(4 + legend_in)
     assert 0 <= box.x0 and box.x1 <= fig.bbox.width  # no label cut off at the figure's edges
     plt.close(fig)
+
+
+def test_coverage_counts_each_pixel_algorithms_lanes_and_how_far_they_got(tmp_path):
+    fake_run(tmp_path, "a", "cartpole_swingup", "laifo", [[0, 700, 860], [0, 500, 880]])  # to 1,000 of 1M
+    fake_run(tmp_path, "b", "cartpole_swingup", "lail", [[0, 300]])
+    fake_run(tmp_path, "c", "cup_catch", "laifo", [[0, 900]])
+    fake_run(tmp_path, "d", "cup_catch", "laifo", [[0, 900]], observation="states", augment=False,
+             frame_stack=1)  # dacfo: LAIfO on states is no pixel run
+    fake_run(tmp_path, "e", "cup_catch", "bc", [[0, 500, 900]], bc_steps=1000)
+    fake_run(tmp_path, "f", "cup_catch", "bc", [[0, 500, 900]], lane_info=[{"seed": 1}], bc_steps=1000)
+    fake_run(tmp_path, "g", "cartpole_balance", "bc", [[0] * 21], bc_steps=10_000)  # evaluated to step 10,000
+    body = report.build(str(tmp_path))
+    section = body[body.index("## Coverage of the paper's pixel tables"):body.index("## Learning curves")]
+    items = {line.split("**")[1]: line for line in section.splitlines() if line.startswith("- **")}
+    rest = "pendulum_swingup, walker_walk, walker_stand, walker_run, hopper_stand, hopper_hop, quadruped_walk, " \
+        "quadruped_run, cheetah_run."
+    assert items["LAIfO"] == ("- **LAIfO**: 2 of 13 tasks, 0 lanes at the paper's budget: cup_catch 1 lane to 500 of "
+                              "1,000,000; cartpole_swingup 2 lanes to 1,000 of 1,000,000. Not run: finger_spin, "
+                              "cartpole_balance, " + rest)
+    assert items["LAIL"] == ("- **LAIL**: 1 of 13 tasks, 0 lanes at the paper's budget: cartpole_swingup 1 lane to "
+                             "500 of 1,000,000. Not run: cup_catch, finger_spin, cartpole_balance, " + rest)
+    # BC's budget is the paper's 10,000 gradient steps, not the run's --bc-steps
+    assert items["BC"] == ("- **BC**: 2 of 13 tasks, 1 lane at the paper's budget: cup_catch 2 lanes to 1,000 of "
+                           "10,000; cartpole_balance 1 lane to 10,000 of 10,000. Not run: finger_spin, "
+                           "cartpole_swingup, " + rest)
+    assert items["PatchAIL-W"] == ("- **PatchAIL-W**: 0 of 13 tasks, 0 lanes at the paper's budget. Not run: "
+                                   "cup_catch, finger_spin, cartpole_swingup, cartpole_balance, " + rest)
+    assert "LAIfO and LAIL have both run on 1 of the paper's 13 tasks (cartpole_swingup)." in section
