@@ -443,12 +443,14 @@ def coverage(lanes: list[Lane]) -> list[str]:
         by_task = {task: [lane for lane in lanes if lane.task == task and lane.algo == algo] for task in EXPERT_RETURNS}
         ran_on[algo] = {task for task, mine in by_task.items() if mine}
         ran, whole = [], 0
-        for task in (task for task in EXPERT_RETURNS if by_task[task]):
+        for task, mine in by_task.items():
+            if not mine:
+                continue
             budget = getattr(Config.for_task(task, algo=RUN_ALGOS[algo][0]), _budget_field(algo))
-            reached = [int(lane.frames[-1]) for lane in by_task[task]]
+            reached = [int(lane.frames[-1]) for lane in mine]
             whole += sum(r >= budget for r in reached)
             ran.append(f"{task} {len(reached)} lane{'s' * (len(reached) != 1)} to {max(reached):,} of {budget:,}")
-        missing = [task for task in EXPERT_RETURNS if task not in ran_on[algo]]
+        missing = [task for task, mine in by_task.items() if not mine]
         lines.append(f"- **{name}**: {len(ran)} of {len(EXPERT_RETURNS)} tasks, {whole} lane{'s' * (whole != 1)} "
                      f"at the paper's budget" + (f": {'; '.join(ran)}" if ran else "")
                      + (f". Not run: {', '.join(missing)}." if missing else "."))
