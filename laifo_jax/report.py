@@ -83,6 +83,11 @@ def _budget_field(algo: str) -> str:
     return "bc_steps" if _is_bc(algo) else "num_train_frames"
 
 
+def _paper_budget(task: str, algo: str) -> int:
+    """The paper's budget for a task (the reference's per-task settings): frames, BC's gradient steps."""
+    return getattr(Config.for_task(task), _budget_field(algo))
+
+
 def algo_name(config: dict, lane: dict) -> str:
     """train.py's --algo name of a lane, from its run's config and its swept values."""
     name = run_algo_name(config["algo"], config.get("observation", "pixels"))
@@ -232,7 +237,7 @@ def table(groups: dict[tuple, list[Lane]]) -> str:
         paper = RESULTS.get(base, {}).get(task) if "+reward" not in algo else None
         target = max(lane.target_frames for lane in group)
         if paper:  # compared with the paper at the paper's budget, whatever --frames the run was given
-            target = max(target, getattr(Config.for_task(task), _budget_field(algo)))
+            target = max(target, _paper_budget(task, algo))
         # lanes stopped at different frames (separate runs cut short): say so, not just the least
         frames = (f"{last[0]:,}" if len(last) == 1 else f"{last[0]:,}-{last[-1]:,}") + (
             "" if last[0] >= target else f" of {target:,} (cut short)")
@@ -438,23 +443,22 @@ def coverage(lanes: list[Lane]) -> list[str]:
              "Per algorithm of table_V-IfO and table_V-IL, the paper's tasks it has run on (lanes of every card "
              "and setting; the furthest evaluation any reached, of the paper's budget: frames, BC's gradient "
              "steps) and those it has not.", ""]
-    ran_on = {}
+    by_algo = {algo: {task: [lane for lane in lanes if lane.task == task and lane.algo == algo]
+                      for task in EXPERT_RETURNS} for algo in _PIXEL_ALGOS}
     for algo, name in _PIXEL_ALGOS.items():
-        by_task = {task: [lane for lane in lanes if lane.task == task and lane.algo == algo] for task in EXPERT_RETURNS}
-        ran_on[algo] = {task for task, mine in by_task.items() if mine}
-        ran, whole = [], 0
-        for task, mine in by_task.items():
+        ran, missing, whole = [], [], 0
+        for task, mine in by_algo[algo].items():
             if not mine:
+                missing.append(task)
                 continue
-            budget = getattr(Config.for_task(task, algo=RUN_ALGOS[algo][0]), _budget_field(algo))
+            budget = _paper_budget(task, algo)
             reached = [int(lane.frames[-1]) for lane in mine]
             whole += sum(r >= budget for r in reached)
             ran.append(f"{task} {len(reached)} lane{'s' * (len(reached) != 1)} to {max(reached):,} of {budget:,}")
-        missing = [task for task, mine in by_task.items() if not mine]
         lines.append(f"- **{name}**: {len(ran)} of {len(EXPERT_RETURNS)} tasks, {whole} lane{'s' * (whole != 1)} "
                      f"at the paper's budget" + (f": {'; '.join(ran)}" if ran else "")
                      + (f". Not run: {', '.join(missing)}." if missing else "."))
-    both = [task for task in EXPERT_RETURNS if task in ran_on["laifo"] & ran_on["lail"]]
+    both = [task for task in EXPERT_RETURNS if by_algo["laifo"][task] and by_algo["lail"][task]]
     return lines + ["", f"LAIfO and LAIL have both run on {len(both)} of the paper's {len(EXPERT_RETURNS)} tasks"
                     + (f" ({', '.join(both)})." if both else "."), ""]
 
