@@ -72,7 +72,7 @@ def one(task: str, k: int, w: int, capacity: int, tiny: bool, devices: int = 1, 
     updates = int(log.updated.sum()) * trainer.updates_per_step
     jax.block_until_ready(trainer.evaluate(ts.agent, jax.random.key(2)))
     t0 = time.perf_counter()
-    returns = jax.block_until_ready(trainer.evaluate(ts.agent, jax.random.key(3)))
+    returns = jax.block_until_ready(trainer.evaluate(ts.agent, jax.random.key(3)).returns)
     eval_s = time.perf_counter() - t0
     fps = steps * w / train_s
     return {"task": task, "lanes": k, "devices": devices, "lane_updates": lane_updates, "worlds": w, "capacity": capacity, "frames_per_s_per_lane": fps,

@@ -117,10 +117,13 @@ def train(config, trainer, expert: ExpertBuffer, key: jax.Array, lane_info: list
     while True:
         eval_key, sub = jax.random.split(eval_key)
         policy = acting(state)
-        returns = np.asarray(trainer.evaluate(policy, sub))
+        evaluation = trainer.evaluate(policy, sub)
+        returns, at_bound = np.asarray(evaluation.returns), np.asarray(evaluation.action_at_bound)
         if log is not None:
-            log.write(steps, time.perf_counter() - start, float("nan"), returns, summary, METRICS)
-        history.append({"frame": steps, "eval_return": returns.mean(axis=1), **summary})
+            log.write(steps, time.perf_counter() - start, float("nan"), returns, summary, METRICS,
+                      action_at_bound=at_bound)
+        history.append({"frame": steps, "eval_return": returns.mean(axis=1), "eval_action_at_bound": at_bound,
+                        **summary})
         if on_eval is not None:
             on_eval(policy, steps, returns)
         if progress is not None:

@@ -22,7 +22,7 @@ other lanes, it shares (tests/test_sharding.py). With D = 1 nothing is sharded.
     trainer = Trainer(config, num_lanes=2)
     ts = trainer.init(key, lane_hparams)
     ts, log = trainer.train_chunk(ts, expert, num_steps)   # jitted, ts donated
-    returns = trainer.evaluate(ts.agent, key)              # [K, num_eval_episodes]
+    returns = trainer.evaluate(ts.agent, key).returns      # [K, num_eval_episodes]
 """
 
 from __future__ import annotations
@@ -70,6 +70,19 @@ class TrainState:
     episode_return: jax.Array  # [K*W] return of each world's running episode so far
     frame: jax.Array  # () int32 frames per lane so far (all lanes in lockstep)
     key: jax.Array  # [K] one key per lane
+
+
+# A mean action component this close to -1 or 1 counts as at the bound (tanh(2.65) = 0.99).
+AT_BOUND = 0.99
+
+
+class Evaluation(NamedTuple):
+    """What `Trainer.evaluate` measures of each lane's mean-action policy over full episodes.
+    `action_at_bound` near 1 marks a bang-bang policy; two such lanes can play the episodes they
+    share alike, to the same return."""
+
+    returns: jax.Array  # [K, num_eval_episodes]
+    action_at_bound: jax.Array  # [K] share of the action components with |a| >= AT_BOUND
 
 
 class StepLog(NamedTuple):
@@ -403,28 +416,29 @@ class Trainer:
     # -- evaluation -------------------------------------------------------------------
 
     def _evaluate(self, agents: AgentState, key: jax.Array, record: bool = False):
-        """[K, num_eval_episodes] returns of full episodes with the mean action; every lane
-        plays the same episodes (the same initial states). `record`: also the frames of each
-        lane's first `video.EPISODES_PER_VIDEO` episodes, [K, V, episode_steps + 1, H, W, 3]."""
+        """An `Evaluation` of full episodes with the mean action; every lane plays the same
+        episodes (the same initial states). `record`: (Evaluation, frames of each lane's first
+        `video.EPISODES_PER_VIDEO` episodes, [K, V, episode_steps + 1, H, W, 3])."""
         cfg, k = self.config, self.local_lanes
         v = min(video.EPISODES_PER_VIDEO, cfg.num_eval_episodes)
         state = self.eval_env.reset(jnp.tile(jax.random.split(key, cfg.num_eval_episodes), k))
         shown = lambda frames: self._per_lane(frames)[:, :v]  # [K, V, H, W, 3]
 
         def body(carry, _):
-            s, ret = carry
+            s, ret, at_bound = carry
             act = jax.vmap(lambda a, o: agent_lib.act(a, o, jax.random.key(0), 0, eval_mode=True))
-            action = act(agents, self._per_lane(self._agent_obs(s)))
+            action = act(agents, self._per_lane(self._agent_obs(s)))  # [K, E, A]
+            at_bound = at_bound + jnp.mean(jnp.abs(action) >= AT_BOUND, axis=(1, 2))
             s = self.eval_env.step(s, self._flat(action))
-            return (s, ret + s.reward), (shown(s.last_frame) if record else None)
+            return (s, ret + s.reward, at_bound), (shown(s.last_frame) if record else None)
 
-        (_, ret), frames = jax.lax.scan(body, (state, jnp.zeros((k * cfg.num_eval_episodes,))), None,
-                                        length=cfg.episode_steps)
-        ret = ret.reshape(k, cfg.num_eval_episodes)
+        init = (state, jnp.zeros((k * cfg.num_eval_episodes,)), jnp.zeros((k,)))
+        (_, ret, at_bound), frames = jax.lax.scan(body, init, None, length=cfg.episode_steps)
+        evaluation = Evaluation(ret.reshape(k, cfg.num_eval_episodes), at_bound / cfg.episode_steps)
         if not record:
-            return ret
+            return evaluation
         frames = jnp.concatenate([shown(state.pixels[..., -3:])[None], frames])  # [T+1, K, V, ...]
-        return ret, jnp.moveaxis(frames, 0, 2)
+        return evaluation, jnp.moveaxis(frames, 0, 2)
 
 
 # ---------------------------------------------------------------------------------------
@@ -513,13 +527,17 @@ class RunLog:
             f.write(f"# resumed from frame {frame}: {self.command}\n")
         self._purge_step = frame + 1
         self._file = open(self.path, "a", newline="")
-        self._writer = csv.DictWriter(self._file, fieldnames=fields, restval="")
+        # a run begun before a column existed goes on without it, its header and rows unchanged
+        self._writer = csv.DictWriter(self._file, fieldnames=fields, restval="", extrasaction="ignore")
 
     def write(self, frame: int, elapsed: float, fps: float, eval_returns: np.ndarray, summary: dict,
-              metric_names: list[str]):
+              metric_names: list[str], action_at_bound: Optional[np.ndarray] = None):
+        """One row per lane. `action_at_bound` ([K], `Evaluation.action_at_bound`): a column of its
+        own, from the first row on, where the caller measures it."""
         if self._writer is None:
-            fields = (["frame", "lane", *self.lane_info[0], "eval_return", "eval_return_std",
-                       "elapsed_s", "frames_per_s", "train_return", "train_episodes"] + list(metric_names))
+            fields = (["frame", "lane", *self.lane_info[0], "eval_return", "eval_return_std"]
+                      + (["eval_action_at_bound"] if action_at_bound is not None else [])
+                      + ["elapsed_s", "frames_per_s", "train_return", "train_episodes"] + list(metric_names))
             self._writer = csv.DictWriter(self._file, fieldnames=fields, restval="")
             self._writer.writeheader()
         for lane, info in enumerate(self.lane_info):
@@ -527,6 +545,8 @@ class RunLog:
                    "eval_return": float(eval_returns[lane].mean()),
                    "eval_return_std": float(eval_returns[lane].std()),
                    "elapsed_s": round(elapsed, 3), "frames_per_s": round(fps, 2)}
+            if action_at_bound is not None:
+                row["eval_action_at_bound"] = float(action_at_bound[lane])
             row.update({name: np.asarray(v[lane]).item() for name, v in summary.items()})
             self._writer.writerow(row)
             self._board(lane, row, frame)
@@ -661,16 +681,17 @@ def train(config: Config, expert: ExpertBuffer, key: jax.Array, lane_info: list[
             if evaluate_now:
                 eval_key, sub = jax.random.split(eval_key)
                 if videos and (frame % video_every == 0 or steps >= total_steps):
-                    returns, clips = trainer.evaluate_recording(ts.agent, sub)
+                    evaluation, clips = trainer.evaluate_recording(ts.agent, sub)
                     video.write_eval_videos(run_dir, frame, clips, None if expert_clips is None else expert_clips[0])
                 else:
-                    returns = trainer.evaluate(ts.agent, sub)
-                returns = np.asarray(returns)
+                    evaluation = trainer.evaluate(ts.agent, sub)
+                returns, at_bound = np.asarray(evaluation.returns), np.asarray(evaluation.action_at_bound)
                 elapsed = elapsed_before + time.perf_counter() - start
                 fps = frames_timed / time_timed if time_timed else float("nan")
                 if log is not None:
-                    log.write(frame, elapsed, fps, returns, summary, names)
-                history.append({"frame": frame, "eval_return": returns.mean(axis=1), **summary})
+                    log.write(frame, elapsed, fps, returns, summary, names, action_at_bound=at_bound)
+                history.append({"frame": frame, "eval_return": returns.mean(axis=1),
+                                "eval_action_at_bound": at_bound, **summary})
                 if on_eval is not None:
                     on_eval(ts.agent, frame, returns)
                 eta = (cfg.num_train_frames - frame) / fps if fps > 0 else float("nan")

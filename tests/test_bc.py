@@ -110,7 +110,7 @@ def test_bc_train_evaluates_and_hands_on_the_target_actor():
     expert = create_expert(frames, jax.random.uniform(jax.random.key(3), (2, 8, A), minval=-0.8, maxval=0.8))
     seen = []
     trainer = types.SimpleNamespace(obs_shape=cfg.obs_shape, action_dim=A, lane_updates="vmap",
-                                    evaluate=lambda s, key: jnp.zeros((1, 2)))
+                                    evaluate=lambda s, key: loop.Evaluation(jnp.zeros((1, 2)), jnp.zeros((1,))))
     final, history = bc.train(cfg, trainer, expert, jax.random.key(0), [{"seed": 0}],
                               on_eval=lambda s, step, returns: seen.append((step, s)))
     assert [h["frame"] for h in history] == [0, 1, 2, 3, 4] and [step for step, _ in seen] == [0, 1, 2, 3, 4]

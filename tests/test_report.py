@@ -1,5 +1,6 @@
 """The results report, rebuilt from a tiny fake results folder written by the real RunLog."""
 
+import csv
 import datetime
 import json
 
@@ -83,6 +84,26 @@ def test_report_lists_a_resumed_runs_commands_and_each_card_it_ran_on(tmp_path):
     body = report.build(str(tmp_path))
     assert "- `a`: `python train.py ...`; `# resumed from frame 500: python train.py --resume a`\n" in body
     assert f"| GPU: NVIDIA H200 + {device_description()} |" in body
+
+
+def test_eval_action_at_bound_is_a_column_of_new_runs_and_a_resumed_older_run_keeps_its_own(tmp_path):
+    cfg = Config.for_task("cartpole_swingup", algo="laifo", num_train_frames=1000)
+    write = dict(elapsed=60.0, fps=8.3, eval_returns=np.asarray([[900.0]]), summary={}, metric_names=[],
+                 action_at_bound=np.asarray([0.25]))
+    log = RunLog(str(tmp_path / "new"), cfg, [{"seed": 0}], "python train.py ...")
+    log.write(frame=0, **write)
+    log.close()
+    with open(tmp_path / "new" / "metrics.csv", newline="") as f:
+        assert [r["eval_action_at_bound"] for r in csv.DictReader(f)] == ["0.25"]
+    fake_run(tmp_path, "old", "cartpole_swingup", "laifo", [[0, 700]])  # written before the column existed
+    log = RunLog(str(tmp_path / "old"), cfg, [{"seed": 0}], "python train.py --resume old", resume=True)
+    log.keep_until(500)
+    log.write(frame=1000, **write)
+    log.close()
+    with open(tmp_path / "old" / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["frame"], r["eval_return"]) for r in rows] == [("0", "0.0"), ("500", "700.0"), ("1000", "900.0")]
+    assert "eval_action_at_bound" not in rows[0]
 
 
 def test_report_normalises_by_the_shipped_experts_measured_return(tmp_path):

@@ -31,13 +31,14 @@ def _floats(tree):
 
 
 def _assert_same_run(a, b) -> None:
-    """Two (TrainState, StepLog, returns) runs: same parameters, metrics and returns."""
-    (ts_a, log_a, ret_a), (ts_b, log_b, ret_b) = a, b
+    """Two (TrainState, StepLog, returns, action_at_bound) runs: same parameters, metrics and evaluations."""
+    (ts_a, log_a, *eval_a), (ts_b, log_b, *eval_b) = a, b
     for x, y in zip(_floats(ts_a.agent), _floats(ts_b.agent)):
         np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
     for name in log_a.metrics:
         np.testing.assert_allclose(log_a.metrics[name], log_b.metrics[name], rtol=1e-4, atol=1e-5, err_msg=name)
-    np.testing.assert_allclose(ret_a, ret_b, rtol=1e-4, atol=1e-5)
+    for x, y in zip(eval_a, eval_b):
+        np.testing.assert_allclose(x, y, rtol=1e-4, atol=1e-5)
 
 
 def compare_one_and_four_devices(expert_path: str) -> None:
@@ -52,9 +53,10 @@ def compare_one_and_four_devices(expert_path: str) -> None:
         trainer = loop.Trainer(cfg, 4, num_devices=d, lane_updates=lane_updates)
         ts = trainer.init(keys, hparams)
         ts, log = trainer.train_chunk(ts, expert, 30)  # 60 frames per lane
-        returns = trainer.evaluate(ts.agent, jax.random.key(4))
-        runs[d, lane_updates] = (ts, jax.device_get(log), np.asarray(returns))
-    (one, log1, _), (four, _, _) = runs[1, "vmap"], runs[4, "vmap"]
+        evaluation = trainer.evaluate(ts.agent, jax.random.key(4))
+        runs[d, lane_updates] = (ts, jax.device_get(log), np.asarray(evaluation.returns),
+                                 np.asarray(evaluation.action_at_bound))
+    (one, log1, *_), (four, *_) = runs[1, "vmap"], runs[4, "vmap"]
     leaf = jax.tree_util.tree_leaves(four.agent)[0]
     assert len(leaf.sharding.device_set) == 4 and leaf.addressable_shards[0].data.shape[0] == 1
     assert jax.tree_util.tree_leaves(four.env)[0].shape[0] == 4  # each device's own worlds

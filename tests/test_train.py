@@ -217,12 +217,26 @@ def test_sweep_reaches_the_lanes_and_lanes_of_one_seed_share_their_init(expert_f
     np.testing.assert_array_equal(np.asarray(ts.replay.filled), [[42, 42], [42, 42]])
     d0, d1 = (jax.tree_util.tree_leaves(lane(ts.agent.discriminator, i)) for i in (0, 1))
     assert any(not np.allclose(a, b) for a, b in zip(d0, d1))
-    returns = np.asarray(trainer.evaluate(ts.agent, jax.random.key(4)))
+    evaluation = trainer.evaluate(ts.agent, jax.random.key(4))
+    returns = np.asarray(evaluation.returns)
     assert returns.shape == (2, 2) and np.all(np.isfinite(returns))
     # recording the evaluation plays the same episodes: each lane's first 2, all 31 frames
     recorded, frames = trainer.evaluate_recording(ts.agent, jax.random.key(4))
-    np.testing.assert_array_equal(np.asarray(recorded), returns)
+    np.testing.assert_array_equal(np.asarray(recorded.returns), returns)
+    np.testing.assert_array_equal(np.asarray(recorded.action_at_bound), np.asarray(evaluation.action_at_bound))
     assert frames.shape == (2, 2, 31, 32, 32, 3) and frames.dtype == np.uint8
+
+
+def test_action_at_bound_counts_the_mean_action_components_at_plus_or_minus_one():
+    """An actor of zeros acts 0 and is never at the bound; one scaled up by 1e4 acts +-1 throughout."""
+    cfg = lj.Config.for_task(TASK, frame_size=32, hidden_dim=32, feature_dim=8, num_worlds=2, episode_steps=30,
+                             num_eval_episodes=2)
+    trainer = loop.Trainer(cfg, 3)
+    agents = trainer.init(jax.random.split(jax.random.key(5), 3)).agent
+    scale = jax.numpy.asarray([0.0, 1e4, 1.0])
+    actor = jax.tree_util.tree_map(lambda x: x * scale.reshape(-1, *[1] * (x.ndim - 1)), agents.actor)
+    at_bound = np.asarray(trainer.evaluate(agents.replace(actor=actor), jax.random.key(4)).action_at_bound)
+    assert at_bound[0] == 0.0 and at_bound[1] == 1.0 and 0.0 <= at_bound[2] < 1.0, at_bound
 
 
 @pytest.mark.parametrize("algo", ["dacfo", "dac", "expert"])
