@@ -242,7 +242,9 @@ class Trainer:
 
             def body(*dyn):
                 out = fn(*map(local, dyn), *fixed)
-                return tuple(map(stacked, out)) if isinstance(out, tuple) else stacked(out)
+                # each TrainState in the output gets its env's device axis back; the rest keeps its
+                # structure (an Evaluation stays one, not a plain tuple)
+                return jax.tree_util.tree_map(stacked, out, is_leaf=lambda t: isinstance(t, TrainState))
 
             return jax.shard_map(body, mesh=self.mesh, in_specs=in_specs, out_specs=out_specs,
                                  check_vma=False)(*dynamic)
