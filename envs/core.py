@@ -23,6 +23,7 @@ import numpy as np
 from flax import struct
 from mujoco import mjx
 from mujoco.mjx import mjxw_types
+from mujoco.mjx.third_party import mujoco_warp as mjw
 
 FRAME_SIZE = 84
 FRAME_STACK = 3
@@ -142,6 +143,8 @@ class Physics:
         self.num_worlds = num_worlds
         self.impl = impl
         self.mx = mjx.put_model(self.model, impl=impl)
+        if impl == "warp":
+            self.mx = _quiet_solver_limits(self.mx)
         # Warp's broadphase writes its candidate pairs into the contact buffer and drops
         # those past naconmax, contacts with them: a slot per collidable geom pair in
         # every world means none is ever dropped, however crowded one world gets (a
@@ -407,6 +410,19 @@ class Env:
             obs=jnp.where(w, self._observe(d), s.obs),
             pixels=jnp.where(w[..., None, None], self._repeat(frame), s.pixels),
             step_count=jnp.where(s.done, 0, s.step_count))
+
+
+def _quiet_solver_limits(mx: mjx.Model) -> mjx.Model:
+    """Warp's model without its per-step print when the solver stops at its iteration cap.
+
+    The cap is the model's own setting (finger.xml sets `iterations="200"`), and MuJoCo C
+    stops there silently; Warp printed it from every world that did, several lines a
+    second on finger_spin, half of a run's log. Warnings of overflowing buffers (contacts,
+    constraints), which mean dropped contacts, are kept.
+    """
+    limits = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS
+    option = mx.opt._impl  # pylint: disable=protected-access
+    return mx.replace(opt=mx.opt.replace(_impl=option.replace(warn_overflow=option.warn_overflow & ~limits)))
 
 
 def _warp_device(device) -> str | None:

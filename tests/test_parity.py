@@ -241,6 +241,16 @@ def test_rendering_needs_warp_physics():
         core.Physics(envs.make_task("cartpole_swingup"), 2, "c")
 
 
+def test_warp_stays_quiet_at_the_solver_cap_and_warns_of_overflows():
+    """finger.xml caps the solver at 200 iterations, where MuJoCo C stops silently; Warp
+    printed a line per world that did. Overflowing buffers, which drop contacts, still warn."""
+    overflow = core.mjw.OverflowType
+    warn = core.Physics(envs.make_task("finger_spin"), 2, "warp").mx.opt._impl.warn_overflow  # pylint: disable=protected-access
+    assert not warn & (overflow.ITERATIONS | overflow.LS_ITERATIONS)
+    for kept in (overflow.NEFC, overflow.BROADPHASE, overflow.NARROWPHASE):
+        assert warn & kept, kept
+
+
 # A humanoid lying curled on the floor, from a rollout at full actuation (each actuator
 # +-1, held 20 steps) in one Warp world: 34 of its geom pairs passed the broadphase there,
 # 33 at these joint positions rounded to 3 decimals.
