@@ -434,10 +434,11 @@ class Env:
 def _quiet_solver_limits(mx: mjx.Model) -> mjx.Model:
     """Warp's model without its per-step print when the solver stops at its iteration cap.
 
-    The cap is the model's own setting (finger.xml sets `iterations="200"`), and MuJoCo C
-    stops there silently; Warp printed it from every world that did, several lines a
-    second on finger_spin, half of a run's log. Warnings of overflowing buffers (contacts,
-    constraints), which mean dropped contacts, are kept.
+    The caps are the model's own settings (finger.xml sets `iterations="200"`; the line
+    search's `ls_iterations` likewise), and MuJoCo C stops there silently. Warp printed a
+    warning each time a world did: on finger_spin, about 500 lines in 20 minutes, half of a
+    run's log (H200, 2026-12-24). Warnings of overflowing buffers (contacts, constraints),
+    which mean dropped contacts, are kept.
     """
     limits = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS
     option = mx.opt._impl  # pylint: disable=protected-access
