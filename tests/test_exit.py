@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # 50 steps dispatched and none waited for: most are still in flight when the script ends
 SCRIPT = """
@@ -29,7 +29,7 @@ for _ in range(50):
                          ids=["ends", "raises"])
 def test_a_script_with_warp_steps_in_flight_exits(end, returncode):
     try:
-        done = subprocess.run([sys.executable, "-c", SCRIPT.format(end=end)], cwd=REPO,
+        done = subprocess.run([sys.executable, "-c", SCRIPT.format(end=end)], cwd=ROOT,
                               capture_output=True, text=True, timeout=240)
     except subprocess.TimeoutExpired:
         pytest.fail("the process hung at exit (240 s)")
