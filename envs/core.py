@@ -15,7 +15,6 @@ distribution, the flat state observation and the reward. Each domain module
 import abc
 import atexit
 import functools
-import sys
 from typing import Callable
 
 import jax
@@ -135,19 +134,15 @@ def select_worlds(mask: jax.Array, new: mjx.Data, old: mjx.Data) -> mjx.Data:
 
 
 def _finish_device_work():
-    """Waits for the computations still in flight, then lets go of the traceback of an
-    exception that ended the script (which holds its frames and their arrays)."""
+    """Waits for the computations still in flight, while Python still runs their callbacks."""
     jax.block_until_ready(jax.live_arrays())
-    sys.last_type = sys.last_value = sys.last_traceback = None
-    sys.last_exc = None  # where Python 3.12 keeps it too
 
 
 # A process that has stepped Warp physics (its kernels run as Python callbacks inside XLA's
-# computations, mujoco.mjx.warp.ffi) could hang at exit for good, on a CPU: always with steps
-# still in flight when the script ended, at times after an exception too, where gdb found XLA's
-# CPU client being destroyed in the interpreter's last garbage collection, waiting on a worker
-# thread. Every such case tried exited once the work was waited for and the traceback let go
-# while Python still ran (tests/test_exit.py).
+# computations, mujoco.mjx.warp.ffi) could hang at exit for good, on a CPU, with steps still in
+# flight when the script ended or raised: gdb found XLA's CPU client being destroyed in the
+# interpreter's last garbage collection, waiting on a worker thread. Every such case tried
+# exited once the work was waited for (tests/test_exit.py).
 atexit.register(_finish_device_work)
 
 

@@ -1,7 +1,8 @@
 """A process that has stepped Warp physics exits, however its script ends.
 
-With envs.core's exit hook unregistered, the script that ends hung for good on a CPU every
-time tried, and the one that raises some of the times (more often on a loaded machine).
+With envs.core's exit hook unregistered, both scripts below hung for good on this repository's
+CPU, 5 times of 5 each (2026-12-24). cartpole_swingup with 50 steps in flight, which these tests
+ran before, hung only at times: 3 of 5 when it ended, 1 of 8 when it raised.
 """
 
 import os
@@ -12,15 +13,15 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# 50 steps dispatched and none waited for: most are still in flight when the script ends
+# 400 steps dispatched and none waited for: most are still in flight when the script ends
 SCRIPT = """
 import jax, jax.numpy as jnp
 import envs
-env = envs.make("cartpole_swingup", 2, render=False)
+env = envs.make("finger_spin", 2, render=False)
 state = env.reset(jax.random.key(0))
 step = jax.jit(env.step)
-for _ in range(50):
-    state = step(state, jnp.ones((2, 1)))
+for _ in range(400):
+    state = step(state, jnp.ones((2, env.action_size)))
 {end}
 """
 
