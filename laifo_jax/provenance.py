@@ -8,6 +8,9 @@ import platform
 import subprocess
 
 
+_CPUINFO = "/proc/cpuinfo"  # the CPU's name and flags (tests point it at a file of their own)
+
+
 @functools.lru_cache(maxsize=None)
 def code_version() -> str:
     """'laifo-jax 0.1.0' plus the git commit (and '+dirty') when run from a checkout."""
@@ -24,6 +27,15 @@ def code_version() -> str:
     return f"laifo-jax {__version__} (git {commit}{'+dirty' if dirty else ''})"
 
 
+def _cpuinfo_field(name: str) -> str | None:
+    """The value of /proc/cpuinfo's first `name` line (None: no such line, or unreadable)."""
+    try:
+        with open(_CPUINFO) as f:
+            return next((line.split(":", 1)[1].strip() for line in f if line.startswith(name)), None)
+    except OSError:
+        return None
+
+
 def device_description() -> str:
     """The card or CPU JAX runs on, e.g. 'GPU: NVIDIA H100 80GB HBM3'."""
     import jax
@@ -31,14 +43,19 @@ def device_description() -> str:
     dev = jax.devices()[0]
     if dev.platform != "cpu":
         return f"GPU: {dev.device_kind}"
-    cpu = platform.processor() or "CPU"
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
+    cpu = _cpuinfo_field("model name") or platform.processor() or "CPU"
     n = jax.local_device_count()
     return f"CPU: {cpu}, {n} JAX device{'' if n == 1 else 's'}, {len(os.sched_getaffinity(0))} cores"
+
+
+def cpu_vector_extension() -> str | None:
+    """The widest x86 SIMD extension this CPU offers to XLA's code generator ('avx512f',
+    'avx2', 'avx', 'sse4_2'; None where /proc/cpuinfo names none of them or is unreadable). A
+    cloud CPU's model name can be only 'AMD EPYC', yet the extension can change how a policy's
+    float32 matmuls round, and with it the 100-episode return of an expert whose episodes are
+    chaotic (walker_stand: results/gaps.md)."""
+    flags = (_cpuinfo_field("flags") or "").split()
+    return next((ext for ext in ("avx512f", "avx2", "avx", "sse4_2") if ext in flags), None)
 
 
 # What a run's numbers depend on; recorded in every run's config.json.

@@ -12,7 +12,7 @@ import pytest
 
 import envs
 import train
-from laifo_jax import experts, loop, rollout
+from laifo_jax import experts, loop, provenance, rollout
 from laifo_jax.config import Config
 from laifo_jax.expert_data import ExpertDataNotFound, load_expert_data
 from laifo_jax.policy import load_policy
@@ -101,9 +101,25 @@ def test_measure_rewrites_both_returns_and_keeps_the_weights_and_provenance(ship
     assert np.isfinite(meta["expert_return_std"]) and np.isfinite(meta["dm_control_return_std"])
     for key in ("train_frames", "train_seconds", "train_command", "shipped_date"):
         assert meta[key] == before.meta[key]
+    # what the new returns were measured with, beside the training's own code_version
+    assert meta["measured_code_version"].startswith("laifo-jax ")
+    assert meta["code_version"] == before.meta["code_version"]
+    assert meta["measured_packages"]["jax"] == jax.__version__ and meta["measured_packages"]["mujoco"]
+    assert meta["measured_cpu_extension"] == provenance.cpu_vector_extension()
     assert experts._shipped_label(path) == label  # pylint: disable=protected-access
     with pytest.raises(SystemExit, match="no shipped expert for 'walker_run'"):
         experts.main(["measure", "walker_run"])
+
+
+def test_cpu_vector_extension_names_the_widest_one_or_none(tmp_path, monkeypatch):
+    cpuinfo = tmp_path / "cpuinfo"
+    monkeypatch.setattr(provenance, "_CPUINFO", str(cpuinfo))
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu sse4_2 avx fma avx2 bmi2\n")
+    assert provenance.cpu_vector_extension() == "avx2"
+    cpuinfo.write_text("processor\t: 0\nFeatures\t: fp asimd\n")  # an ARM CPU names no x86 flags
+    assert provenance.cpu_vector_extension() is None
+    cpuinfo.unlink()
+    assert provenance.cpu_vector_extension() is None
 
 
 def test_returns_without_rendering_equal_the_rendered_rollout(shipped, monkeypatch):
