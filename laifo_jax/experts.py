@@ -170,7 +170,7 @@ def _our_return_info(policy, path, episodes: int, progress: Callable[[str], None
     """The metadata of `policy`'s (saved at `path`) return over `episodes` mean-action
     episodes in our envs, in the physics it trained in; dm_control's own env measures it
     again in `_dm_control_info`."""
-    from laifo_jax.provenance import code_version, cpu_vector_extension, device_description, package_versions
+    from laifo_jax.provenance import code_version, cpu_identity, device_description, package_versions
     from laifo_jax.rollout import episode_returns, saved_policy
 
     cfg = policy.config
@@ -182,7 +182,7 @@ def _our_return_info(policy, path, episodes: int, progress: Callable[[str], None
             # what the returns depend on beyond the weights: a drift between two measurements
             # can then be told to be the code, a package or the CPU's rounding
             "measured_code_version": code_version(), "measured_packages": package_versions(),
-            "measured_cpu_extension": cpu_vector_extension()}
+            "measured_cpu": cpu_identity()}
     progress(f"{cfg.task_name}: expert return over {episodes} episodes {info['expert_return_mean']:.1f} +- "
              f"{info['expert_return_std']:.1f} (paper {EXPERT_RETURNS.get(cfg.task_name, float('nan')):.0f})")
     return info

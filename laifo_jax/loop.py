@@ -57,7 +57,7 @@ from laifo_jax import video
 from laifo_jax.agent import SWEEPABLE, AgentState
 from laifo_jax.atomic import write_text_atomic
 from laifo_jax.config import NEEDS_EXPERT_ACTIONS, Config
-from laifo_jax.provenance import code_version, device_description, package_versions
+from laifo_jax.provenance import code_version, cpu_identity, device_description, package_versions
 from laifo_jax.replay import ExpertBuffer, ReplayBuffer
 
 
@@ -497,7 +497,7 @@ class RunLog:
         write_text_atomic(os.path.join(out_dir, "config.json"), json.dumps(
             {"config": dataclasses.asdict(config), "lanes": lane_info, "command": command,
              "expert": expert_path, "device": device_description(), "run_options": run_options or {},
-             "code_version": code_version(), "packages": package_versions(),
+             "code_version": code_version(), "packages": package_versions(), "cpu": cpu_identity(),
              "started": datetime.datetime.now().isoformat(timespec="seconds")}, indent=2) + "\n")
         write_text_atomic(os.path.join(out_dir, "command.txt"), command + "\n")
         self._file = open(self.path, "w", newline="")
@@ -511,8 +511,8 @@ class RunLog:
         with open(config_path) as f:
             saved = json.load(f)
         saved.setdefault("resumes", []).append(
-            {"frame": frame, "device": device_description(), "code_version": code_version(),
-             "at": datetime.datetime.now().isoformat(timespec="seconds")})
+            {"frame": frame, "device": device_description(), "cpu": cpu_identity(),
+             "code_version": code_version(), "at": datetime.datetime.now().isoformat(timespec="seconds")})
         write_text_atomic(config_path, json.dumps(saved, indent=2) + "\n")
         with open(self.path, newline="") as f:
             reader = csv.DictReader(f)

@@ -28,10 +28,12 @@ def code_version() -> str:
 
 
 def _cpuinfo_field(name: str) -> str | None:
-    """The value of /proc/cpuinfo's first `name` line (None: no such line, or unreadable)."""
+    """The value of /proc/cpuinfo's first line whose key is `name` (None: no such line, or
+    unreadable)."""
     try:
         with open(_CPUINFO) as f:
-            return next((line.split(":", 1)[1].strip() for line in f if line.startswith(name)), None)
+            return next((value.strip() for key, _, value in (line.partition(":") for line in f)
+                         if key.strip() == name), None)
     except OSError:
         return None
 
@@ -48,14 +50,18 @@ def device_description() -> str:
     return f"CPU: {cpu}, {n} JAX device{'' if n == 1 else 's'}, {len(os.sched_getaffinity(0))} cores"
 
 
-def cpu_vector_extension() -> str | None:
-    """The widest x86 SIMD extension this CPU offers to XLA's code generator ('avx512f',
-    'avx2', 'avx', 'sse4_2'; None where /proc/cpuinfo names none of them or is unreadable). A
-    cloud CPU's model name can be only 'AMD EPYC', yet the extension can change how a policy's
-    float32 matmuls round, and with it the 100-episode return of an expert whose episodes are
+def cpu_identity() -> str | None:
+    """The x86 CPU's vendor, family and model and the widest SIMD extension it offers to XLA's
+    code generator, e.g. 'AuthenticAMD family 26 model 2, avx512f' (None where /proc/cpuinfo
+    names none of them, as on ARM, or is unreadable). A cloud CPU's model name can be only
+    'AMD EPYC', yet two such CPUs can round a policy's float32 matmuls, or JAX physics,
+    differently, and with it move the 100-episode return of an expert whose episodes are
     chaotic (walker_stand: results/gaps.md)."""
     flags = (_cpuinfo_field("flags") or "").split()
-    return next((ext for ext in ("avx512f", "avx2", "avx", "sse4_2") if ext in flags), None)
+    extension = next((ext for ext in ("avx512f", "avx2", "avx", "sse4_2") if ext in flags), None)
+    vendor, family, model = (_cpuinfo_field(k) for k in ("vendor_id", "cpu family", "model"))
+    chip = f"{vendor or 'x86'} family {family} model {model}" if family and model else None
+    return ", ".join(part for part in (chip, extension) if part) or None
 
 
 # What a run's numbers depend on; recorded in every run's config.json.

@@ -105,21 +105,25 @@ def test_measure_rewrites_both_returns_and_keeps_the_weights_and_provenance(ship
     assert meta["measured_code_version"].startswith("laifo-jax ")
     assert meta["code_version"] == before.meta["code_version"]
     assert meta["measured_packages"]["jax"] == jax.__version__ and meta["measured_packages"]["mujoco"]
-    assert meta["measured_cpu_extension"] == provenance.cpu_vector_extension()
+    assert meta["measured_cpu"] == provenance.cpu_identity()
     assert experts._shipped_label(path) == label  # pylint: disable=protected-access
     with pytest.raises(SystemExit, match="no shipped expert for 'walker_run'"):
         experts.main(["measure", "walker_run"])
 
 
-def test_cpu_vector_extension_names_the_widest_one_or_none(tmp_path, monkeypatch):
+def test_cpu_identity_names_the_chip_and_its_widest_extension_or_none(tmp_path, monkeypatch):
     cpuinfo = tmp_path / "cpuinfo"
     monkeypatch.setattr(provenance, "_CPUINFO", str(cpuinfo))
-    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu sse4_2 avx fma avx2 bmi2\n")
-    assert provenance.cpu_vector_extension() == "avx2"
-    cpuinfo.write_text("processor\t: 0\nFeatures\t: fp asimd\n")  # an ARM CPU names no x86 flags
-    assert provenance.cpu_vector_extension() is None
+    # "model" is read by its key, not mistaken for the "model name" line before it
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel name\t: AMD EPYC\n"
+                       "model\t\t: 2\nflags\t\t: fpu sse4_2 avx fma avx2 bmi2\n")
+    assert provenance.cpu_identity() == "AuthenticAMD family 26 model 2, avx2"
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu sse4_2 avx avx2 avx512f\n")
+    assert provenance.cpu_identity() == "avx512f"
+    cpuinfo.write_text("processor\t: 0\nFeatures\t: fp asimd\nCPU part\t: 0xd0c\n")  # ARM: no x86 fields
+    assert provenance.cpu_identity() is None
     cpuinfo.unlink()
-    assert provenance.cpu_vector_extension() is None
+    assert provenance.cpu_identity() is None
 
 
 def test_returns_without_rendering_equal_the_rendered_rollout(shipped, monkeypatch):

@@ -11,7 +11,7 @@ from laifo_jax import experts, report
 from laifo_jax.config import Config
 from laifo_jax.loop import RunLog
 from laifo_jax.policy import load_policy
-from laifo_jax.provenance import device_description
+from laifo_jax.provenance import cpu_identity, device_description
 
 
 def fake_run(root, name, task, algo, returns_per_lane, lane_info=None, frames=1000, **config):
@@ -80,7 +80,7 @@ def test_report_lists_a_resumed_runs_commands_and_each_card_it_ran_on(tmp_path):
     log.keep_until(500)  # what train.py's --resume does here
     log.close()
     resumes = json.loads(path.read_text())["resumes"]
-    assert [(r["frame"], r["device"]) for r in resumes] == [(500, device_description())]
+    assert [(r["frame"], r["device"], r["cpu"]) for r in resumes] == [(500, device_description(), cpu_identity())]
     body = report.build(str(tmp_path))
     assert "- `a`: `python train.py ...`; `# resumed from frame 500: python train.py --resume a`\n" in body
     assert f"| GPU: NVIDIA H200 + {device_description()} |" in body

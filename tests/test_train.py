@@ -13,7 +13,7 @@ import pytest
 
 import laifo_jax as lj
 import train
-from laifo_jax import loop, rollout
+from laifo_jax import loop, provenance, rollout
 
 TASK = "cartpole_swingup"
 TINY = ["--frame-size", "32", "--batch-size", "8", "--hidden-dim", "32", "--feature-dim", "8",
@@ -115,6 +115,7 @@ def check_run_directory(out, rows, saved):
         assert video.read_frame_count(str(out / "videos" / name)) == 31, name
     assert checkpoint.frames_saved(str(out)) == [80, 120]  # the newest two are kept
     assert saved["packages"]["jax"] == jax.__version__ and saved["packages"]["mujoco"]
+    assert saved["cpu"] == provenance.cpu_identity()
     assert saved["run_options"] == {"num_devices": 1, "checkpoint_every": 40, "video_every": 120,
                                     "lane_updates": "map"}  # the default for pixel agents
 
