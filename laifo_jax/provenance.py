@@ -27,15 +27,18 @@ def code_version() -> str:
     return f"laifo-jax {__version__} (git {commit}{'+dirty' if dirty else ''})"
 
 
-def _cpuinfo_field(name: str) -> str | None:
-    """The value of /proc/cpuinfo's first line whose key is `name` (None: no such line, or
-    unreadable)."""
+def _cpuinfo() -> dict:
+    """{key: value} of /proc/cpuinfo's lines, the first of each key ({} if unreadable): one read
+    for all the fields a caller needs."""
     try:
         with open(_CPUINFO) as f:
-            return next((value.strip() for key, _, value in (line.partition(":") for line in f)
-                         if key.strip() == name), None)
+            lines = f.read().splitlines()
     except OSError:
-        return None
+        return {}
+    fields = {}
+    for key, _, value in (line.partition(":") for line in lines):
+        fields.setdefault(key.strip(), value.strip())
+    return fields
 
 
 def device_description() -> str:
@@ -45,7 +48,7 @@ def device_description() -> str:
     dev = jax.devices()[0]
     if dev.platform != "cpu":
         return f"GPU: {dev.device_kind}"
-    cpu = _cpuinfo_field("model name") or platform.processor() or "CPU"
+    cpu = _cpuinfo().get("model name") or platform.processor() or "CPU"
     n = jax.local_device_count()
     return f"CPU: {cpu}, {n} JAX device{'' if n == 1 else 's'}, {len(os.sched_getaffinity(0))} cores"
 
@@ -57,9 +60,10 @@ def cpu_identity() -> str | None:
     'AMD EPYC', yet two such CPUs can round a policy's float32 matmuls, or JAX physics,
     differently, and with it move the 100-episode return of an expert whose episodes are
     chaotic (walker_stand: results/gaps.md)."""
-    flags = (_cpuinfo_field("flags") or "").split()
+    info = _cpuinfo()
+    flags = info.get("flags", "").split()
     extension = next((ext for ext in ("avx512f", "avx2", "avx", "sse4_2") if ext in flags), None)
-    vendor, family, model = (_cpuinfo_field(k) for k in ("vendor_id", "cpu family", "model"))
+    vendor, family, model = (info.get(k) for k in ("vendor_id", "cpu family", "model"))
     chip = f"{vendor or 'x86'} family {family} model {model}" if family and model else None
     return ", ".join(part for part in (chip, extension) if part) or None
 
