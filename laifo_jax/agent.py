@@ -236,8 +236,10 @@ def _critic_update(state: AgentState, batch: CriticBatch, key: jax.Array):
     lr = state.hparams["lr"]
     encoder, encoder_opt = _apply_updates(g_enc, state.encoder_opt, state.encoder, lr)
     critic, critic_opt = _apply_updates(g_critic, state.critic_opt, state.critic, lr)
+    # the spread of z over the batch: near 0 when the encoder maps every frame to one latent,
+    # which leaves the critic and the discriminator nothing to tell states apart by
     metrics = {"critic_loss": loss, "critic_q1": jnp.mean(q1), "critic_q2": jnp.mean(q2),
-               "critic_target_q": jnp.mean(target)}
+               "critic_target_q": jnp.mean(target), "encoder_latent_std": jnp.mean(jnp.std(z, axis=0))}
     state = state.replace(encoder=encoder, encoder_opt=encoder_opt, critic=critic, critic_opt=critic_opt)
     return state, metrics, jax.lax.stop_gradient(z)
 

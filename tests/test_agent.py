@@ -94,6 +94,16 @@ def test_critic_step_changes_only_critic_and_encoder(state, batches):
     assert not tree_equal(new.critic, state.critic)
     assert not tree_equal(new.encoder, state.encoder)  # the critic loss trains the encoder
     assert np.isfinite(float(metrics["critic_loss"]))
+    assert float(metrics["encoder_latent_std"]) > 0.01
+
+
+def test_encoder_latent_std_is_zero_when_every_frame_is_the_same(state, batches):
+    agent, _ = batches
+    same = jnp.broadcast_to(agent.obs[:1], agent.obs.shape)
+    batch = lj.CriticBatch(obs=same, action=agent.action, reward=agent.reward,
+                           discount=agent.discount, next_obs=same, std=jnp.float32(0.5))
+    _, metrics = jax.jit(lj.critic_step)(state, batch, jax.random.key(4))
+    assert float(metrics["encoder_latent_std"]) < 1e-5
 
 
 def test_target_update_obeys_tau(state):
