@@ -84,11 +84,15 @@ def test_actor_step_changes_only_the_actor(state, features):
     assert np.isfinite(float(metrics["actor_loss"]))
 
 
-def test_critic_step_changes_only_critic_and_encoder(state, batches):
+@pytest.fixture(scope="module")
+def critic_batch(batches):
     agent, _ = batches
-    batch = lj.CriticBatch(obs=agent.obs, action=agent.action, reward=agent.reward,
-                           discount=agent.discount, next_obs=agent.next_obs, std=jnp.float32(0.5))
-    new, metrics = jax.jit(lj.critic_step)(state, batch, jax.random.key(4))
+    return lj.CriticBatch(obs=agent.obs, action=agent.action, reward=agent.reward,
+                          discount=agent.discount, next_obs=agent.next_obs, std=jnp.float32(0.5))
+
+
+def test_critic_step_changes_only_critic_and_encoder(state, critic_batch):
+    new, metrics = jax.jit(lj.critic_step)(state, critic_batch, jax.random.key(4))
     for name in ("actor", "critic_target", "discriminator", "actor_opt", "discriminator_opt"):
         assert tree_equal(getattr(new, name), getattr(state, name)), name
     assert not tree_equal(new.critic, state.critic)
@@ -97,11 +101,9 @@ def test_critic_step_changes_only_critic_and_encoder(state, batches):
     assert float(metrics["encoder_latent_std"]) > 0.01
 
 
-def test_encoder_latent_std_is_zero_when_every_frame_is_the_same(state, batches):
-    agent, _ = batches
-    same = jnp.broadcast_to(agent.obs[:1], agent.obs.shape)
-    batch = lj.CriticBatch(obs=same, action=agent.action, reward=agent.reward,
-                           discount=agent.discount, next_obs=same, std=jnp.float32(0.5))
+def test_encoder_latent_std_is_zero_when_every_frame_is_the_same(state, critic_batch):
+    same = jnp.broadcast_to(critic_batch.obs[:1], critic_batch.obs.shape)
+    batch = critic_batch._replace(obs=same, next_obs=same)
     _, metrics = jax.jit(lj.critic_step)(state, batch, jax.random.key(4))
     assert float(metrics["encoder_latent_std"]) < 1e-5
 
