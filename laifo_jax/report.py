@@ -70,6 +70,11 @@ class Lane:
     device: str
     started: str  # ISO time the run started (config.json), "" for a run that does not say
     hparams: dict  # the run's config with the lane's swept values, less _NOT_SETTINGS
+    # How it ran, which its wall-clock depends on and its returns do not: the lanes of its process
+    # (mapped one after another, each waits for the others' updates) and the algos of the other runs
+    # that trained on the same card meanwhile (mark_company; None where a run does not say when it started).
+    process_lanes: int = 1
+    beside: Optional[tuple] = None
 
 
 def _is_bc(algo: str) -> bool:
@@ -121,7 +126,7 @@ def read_run(run_dir: str) -> list[Lane]:
         frames, elapsed, returns = (np.asarray(c) for c in zip(*sorted(rows[i])))
         lanes.append(Lane(run=run_dir, task=config["task_name"], algo=algo_name(config, info), frames=frames,
                           elapsed_s=elapsed, returns=returns, target_frames=int(config[budget]),
-                          device=_devices(run), started=run.get("started", ""),
+                          device=_devices(run), started=run.get("started", ""), process_lanes=len(lane_info),
                           hparams={k: v for k, v in {**_DEFAULTS, **config, **trainer, **info}.items()
                                    if k not in _NOT_SETTINGS}))
     return lanes
@@ -131,6 +136,60 @@ def _devices(run: dict) -> str:
     """The card a run started on, then each other card it was resumed on ("A + B")."""
     devices = [run.get("device", "unknown")] + [r["device"] for r in run.get("resumes", []) if "device" in r]
     return " + ".join(dict.fromkeys(devices))
+
+
+def _span(lane: Lane) -> tuple[float, float]:
+    """(start, end) of a lane's training, in seconds: its run's start plus its last evaluation's elapsed
+    time. A resumed run counts from its first start, its elapsed time without the gaps between leases."""
+    start = datetime.datetime.fromisoformat(lane.started).timestamp()
+    return start, start + lane.elapsed_s[-1]
+
+
+def mark_company(lanes: list[Lane]) -> list[Lane]:
+    """The lanes with `beside` filled in: the algos of the other runs on the same card whose training
+    overlapped their run's. A session holds one machine at a time, so runs on one card that overlap in
+    time shared it, and slowed each other."""
+    runs = collections.defaultdict(list)
+    for lane in lanes:
+        if lane.started:
+            runs[lane.run].append(lane)
+    spans = {run: (min(_span(lane)[0] for lane in group), max(_span(lane)[1] for lane in group))
+             for run, group in runs.items()}
+    beside = {run: tuple(sorted({lane.algo for other, others in runs.items()
+                                 if other != run and others[0].device == group[0].device
+                                 and spans[other][0] < spans[run][1] and spans[run][0] < spans[other][1]
+                                 for lane in others}))
+              for run, group in runs.items()}
+    return [dataclasses.replace(lane, beside=beside[lane.run]) if lane.run in beside else lane for lane in lanes]
+
+
+def how_it_ran(lane: Lane, counterpart: str = "") -> tuple:
+    """(lanes in its process, the other algos on its card, whether `counterpart` was one of them): lanes
+    alike in this had their wall-clocks measured alike. `counterpart` is left out of the others."""
+    if lane.beside is None:
+        return lane.process_lanes, None, False
+    return lane.process_lanes, tuple(a for a in lane.beside if a != counterpart), counterpart in lane.beside
+
+
+def _lanes_a_process(n: int) -> str:
+    return f"{n} lane{'s' if n > 1 else ''} a process"
+
+
+def _ran_label(key: tuple) -> str:
+    n, others, _ = key
+    company = "the card's other runs unknown" if others is None else (
+        f"beside {', '.join(others)}" if others else "alone")
+    return f"{_lanes_a_process(n)}, {company}"
+
+
+def by_how_it_ran(lanes: list[Lane]) -> list[tuple[str, list[Lane]]]:
+    """[(label, lanes)] split by how_it_ran, the label naming it; [("", lanes)] where all ran alike."""
+    kinds = collections.defaultdict(list)
+    for lane in lanes:
+        kinds[how_it_ran(lane)].append(lane)
+    if len(kinds) == 1:
+        return [("", lanes)]
+    return sorted(((_ran_label(key), group) for key, group in kinds.items()), key=lambda kind: kind[0])
 
 
 def run_line(run_dir: str, root: str) -> str:
@@ -251,7 +310,10 @@ def table(groups: dict[tuple, list[Lane]]) -> str:
         reached = _reached(group, _THRESHOLD * expert) if expert else None
         if reached:
             f75 = f"{reached[0]:,.0f} ({reached[2]}/{len(group)} lanes)"
-            t75 = f"{reached[1] / 60:.1f}"
+            # lanes that ran unlike (alone or beside other runs, one lane a process or several) ran at
+            # unlike paces: a wall-clock each, not their mean
+            t75 = "; ".join(f"{r[1] / 60:.1f}" + (f" ({label}: {r[2]}/{len(kind)} lanes)" if label else "")
+                            for label, kind in by_how_it_ran(group) if (r := _reached(kind, _THRESHOLD * expert)))
         else:
             f75, t75 = ("not reached" if expert else "-"), "-"
         dates = ", ".join(sorted({lane.started[:10] for lane in group if lane.started}))
@@ -313,8 +375,11 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
     for (task, observation), task_lanes in sorted(by_figure.items()):
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
         groups = grouped(task_lanes, lambda lane: (lane.algo,), lambda lane: (lane.device,))
-        for (algo, device, setting), group in sorted(groups.items()):
-            label = (f"{algo}{f' {setting}' if setting else ''}, {device.split(',')[0]} "
+        # lanes that ran unlike (alone or beside other runs, one lane a process or several) have a curve
+        # each: their wall-clocks are not of one pace
+        rows = [(key, ran, lanes_ran) for key, group in groups.items() for ran, lanes_ran in by_how_it_ran(group)]
+        for (algo, device, setting), ran, group in sorted(rows, key=lambda row: row[:2]):
+            label = (f"{algo}{f' {setting}' if setting else ''}, {device.split(',')[0]}{f', {ran}' if ran else ''} "
                      f"({len(group)} lane{'s' if len(group) > 1 else ''})")
             xs, mean, lo, hi = _curve(group, "elapsed_s")
             line, = axes[1].plot(xs / 60.0, mean, label=label)
@@ -371,19 +436,47 @@ def plot(lanes: list[Lane], out_dir: str) -> list[str]:
 GAPS_FILE = "gaps.md"
 
 
+def _ran_alike(key: tuple) -> str:
+    """How a LAIfO and a PatchAIL-W lane that ran alike (the same how_it_ran, each leaving the other out) ran."""
+    n, others, together = key
+    if others is None:
+        return f"{_lanes_a_process(n)}, the card's other runs unknown"
+    also = ", ".join(others)
+    company = (f"side by side{f' and beside {also}' if also else ''}" if together
+               else f"each beside {also}" if also else "each alone")
+    return f"{company}, {_lanes_a_process(n)}"
+
+
+def _paired_ways(laifo: list[Lane], patchail: list[Lane]) -> list[tuple[str, list[Lane], list[Lane]]]:
+    """[(how they ran, LAIfO's lanes, PatchAIL-W's lanes)]: each side split by how_it_ran (its company
+    leaving the other algo out), paired where both ran alike, a wall-clock ratio being a ratio of
+    paces only between lanes that ran alike (each alone or side by side, as many lanes a process);
+    where no way of one matches a way of the other, every pair, each side's way named."""
+    mine, theirs = collections.defaultdict(list), collections.defaultdict(list)
+    for lane in laifo:
+        mine[how_it_ran(lane, "patchail")].append(lane)
+    for lane in patchail:
+        theirs[how_it_ran(lane, "laifo")].append(lane)
+    alike = [(_ran_alike(key), mine[key], theirs[key]) for key in mine if key in theirs]
+    return alike or [(f"LAIfO: {_ran_label(how_it_ran(mine[a][0]))}; PatchAIL-W: {_ran_label(how_it_ran(theirs[b][0]))}",
+                      mine[a], theirs[b]) for a in mine for b in theirs]
+
+
 def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
     """table_V-IfO's last column on our runs: LAIfO's wall-clock to 75% of the expert's return over
     PatchAIL-W's, per task and card where both ran (each side averaged over its lanes that got
-    there, as in the table). Where only one got there, the other's time is more than its run's
-    length, and the ratio is given as a bound. Where a task has several settings of either on one
-    card, only the pairs that ran alike (the same departures from the paper) are compared; a task
-    whose runs on the card never ran alike keeps every pair, its last column saying how they
-    differ. `groups`: the table's rows."""
+    there, as in the table), between lanes that ran alike (_paired_ways). Where only one got there,
+    the other's time is more than its run's length, and the ratio is given as a bound. Where a task
+    has several settings of either on one card, only the pairs that ran alike (the same departures
+    from the paper) are compared; a task whose runs on the card never ran alike keeps every pair, its
+    last column saying how they differ. `groups`: the table's rows."""
     lines = ["## Wall-clock to 75% of the expert: LAIfO / PatchAIL-W", "",
              "table_V-IfO's last column, measured on our runs of both on the same card, either side by side "
              "(`bash results/run.sh ratio TASK` starts the two together, once the expert videos are rendered: each "
              "slows the other) or each alone on the card (`bash results/run.sh alone TASK laifo patchail`, one "
-             "after the other).", "",
+             "after the other), with as many lanes in each process (mapped lanes wait for each other's updates). "
+             "Lanes that ran otherwise (beside other runs, more lanes a process) are left out of a ratio that "
+             "has lanes which ran alike.", "",
              "| task | card | ran | LAIfO: setting, lanes there, min | PatchAIL-W: setting, lanes there, min | ratio "
              "| paper | not as in the paper |",
              "|---|---|---|---|---|---|---|---|"]
@@ -392,43 +485,30 @@ def wallclock_ratios(groups: dict[tuple, list[Lane]]) -> list[str]:
     # a ratio of runs that ran unlike each other (1 world against 2, say) is not the table's measure
     alike = {(k[0], k[2]) for k, laifo, _, patchail in pairs if departures(laifo) == departures(patchail)}
     pairs = [p for p in pairs if (p[0][0], p[0][2]) not in alike or departures(p[1]) == departures(p[3])]
-    for (task, _, device, setting), laifo, patchail_setting, patchail in pairs:
+    for (task, _, device, setting), laifo_row, patchail_setting, patchail_row in pairs:
         expert = expert_return(task)
-        mine, theirs = (_reached(g, _THRESHOLD * expert) if expert else None for g in (laifo, patchail))
-        cells = [f"{label or '-'}, {r[2] if r else 0}/{len(g)}, " + (f"{r[1] / 60:.1f}" if r else "not reached")
-                 for r, g, label in ((mine, laifo, setting), (theirs, patchail, patchail_setting))]
-        # a side that never got there took longer than its run: the ratio is bounded by that length
-        if mine and theirs:
-            ratio = f"{mine[1] / theirs[1]:.2f}"
-        elif mine:
-            ratio = f"< {mine[1] / max(lane.elapsed_s[-1] for lane in patchail):.2f}"
-        elif theirs:
-            ratio = f"> {max(lane.elapsed_s[-1] for lane in laifo) / theirs[1]:.2f}"
-        else:
-            ratio = "-"
-        paper = WALLCLOCK_RATIO_LAIFO_PATCHAIL.get(task)
         # the settings' names are within each algorithm's runs; what both ran unlike the paper is what compares them
-        ran = [departures(g) for g in (laifo, patchail)]
-        ran = ran[0] if ran[0] == ran[1] else f"LAIfO: {ran[0]}; PatchAIL-W: {ran[1]}"
-        lines.append(f"| {task} | {device} | {_shared_card(laifo, patchail)} | {cells[0]} | {cells[1]} | {ratio} "
-                     f"| {'NA' if paper is None else paper} | {ran} |")
+        departed = [departures(g) for g in (laifo_row, patchail_row)]
+        departed = departed[0] if departed[0] == departed[1] else f"LAIfO: {departed[0]}; PatchAIL-W: {departed[1]}"
+        paper = WALLCLOCK_RATIO_LAIFO_PATCHAIL.get(task)
+        for ran, laifo, patchail in _paired_ways(laifo_row, patchail_row):
+            mine, theirs = (_reached(g, _THRESHOLD * expert) if expert else None for g in (laifo, patchail))
+            cells = [f"{label or '-'}, {r[2] if r else 0}/{len(g)}, " + (f"{r[1] / 60:.1f}" if r else "not reached")
+                     for r, g, label in ((mine, laifo, setting), (theirs, patchail, patchail_setting))]
+            # a side that never got there took longer than its run: the ratio is bounded by that length
+            if mine and theirs:
+                ratio = f"{mine[1] / theirs[1]:.2f}"
+            elif mine:
+                ratio = f"< {mine[1] / max(lane.elapsed_s[-1] for lane in patchail):.2f}"
+            elif theirs:
+                ratio = f"> {max(lane.elapsed_s[-1] for lane in laifo) / theirs[1]:.2f}"
+            else:
+                ratio = "-"
+            lines.append(f"| {task} | {device} | {ran} | {cells[0]} | {cells[1]} | {ratio} "
+                         f"| {'NA' if paper is None else paper} | {departed} |")
     if not pairs:
         lines.append("| no task has runs of both on one card yet | | | | | | | |")
     return lines + [""]
-
-
-def _shared_card(laifo: list[Lane], patchail: list[Lane]) -> str:
-    """Whether the two algorithms' runs shared the card: a LAIfO lane and a PatchAIL-W lane that were
-    training at the same time (start + last evaluation's elapsed time) ran side by side. A resumed run
-    counts from its first start, its elapsed time without the gaps between leases."""
-    def span(lane):
-        start = datetime.datetime.fromisoformat(lane.started).timestamp()
-        return start, start + lane.elapsed_s[-1]
-    a, b = ([span(lane) for lane in group if lane.started] for group in (laifo, patchail))
-    if not a or not b:
-        return "-"
-    overlaps = [s0 < e1 and s1 < e0 for s0, e0 in a for s1, e1 in b]
-    return "side by side" if all(overlaps) else "each alone" if not any(overlaps) else "partly side by side"
 
 
 # The paper's algorithms from pixels (table_V-IfO and table_V-IL), as the coverage section names them.
@@ -482,7 +562,7 @@ def build(root: str) -> str:
     if not runs:
         raise FileNotFoundError(f"no runs under {root!r}: expected directories with metrics.csv and "
                                 "config.json, as train.py writes them.")
-    lanes = [lane for run in runs for lane in read_run(run)]
+    lanes = mark_company([lane for run in runs for lane in read_run(run)])
     plots = plot(lanes, os.path.join(root, "plots"))
     table_rows = row_groups(lanes)
     body = "\n".join([
@@ -492,7 +572,9 @@ def build(root: str) -> str:
         "vs paper: (our final mean - the paper's mean) / the paper's std over its 6 seeds; within +-1 is within one paper std; read it with the last column: the values a row ran with that differ from the paper's protocol for its task (REFERENCE.md). A run cut short is compared at the frames it reached; lanes that stopped at different frames show the range, each at its own last evaluation.",
         "Normalised: final mean / the expert's return (our shipped expert's measured return where one "
         "exists, else the paper's; expert rows: the paper's expert return). 75% columns: first evaluation at >= 75% of that return, averaged over "
-        "the lanes that got there; wall-clock counts from the start of training, evaluations included.", "",
+        "the lanes that got there; wall-clock counts from the start of training, evaluations included, and where "
+        "a row's lanes ran unlike (alone on the card or beside other runs, one lane a process or several mapped "
+        "one after another) it gives one for each way they ran.", "",
         table(table_rows),
         *wallclock_ratios(table_rows),
         *coverage(lanes),

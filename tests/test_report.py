@@ -45,8 +45,11 @@ def test_report_groups_lanes_and_compares_with_the_paper(tmp_path, monkeypatch):
             "| table_V-IfO |") in laifo
     # vs paper in paper stds; normalised by the paper's 881 (the fixture ships no cartpole expert)
     assert f"| table_V-IfO | {(final.mean() - 873) / 3.6:+.1f} | {final.mean() / 881:.2f} |" in laifo
-    # 75% of 881 = 660.75: lane 1 at frame 500 (1 min), lane 2 at frame 1000 (2 min), lane 3 never
-    assert "| 750 (2/3 lanes) | 1.5 |" in laifo
+    # 75% of 881 = 660.75: lane 1 at frame 500 (1 min), lane 2 at frame 1000 (2 min), lane 3 never; the
+    # fake runs all ran at once, run a's two lanes in one process and b's one in another, so the wall-clock
+    # says which lanes it is of
+    assert ("| 750 (2/3 lanes) | 1.5 (2 lanes a process, beside dacfo, dacfo_no_gp, laifo, lail: 2/2 lanes) |"
+            in laifo)
     assert "1,000 of 1,000,000 (cut short)" in rows[("cartpole_swingup", "lail")]
     assert "not reached" in rows[("cartpole_swingup", "lail")]
     assert "971 +- 3.9" in rows[("cup_catch", "dacfo")] and "859 +- 143" in rows[("cup_catch", "dacfo_no_gp")]
@@ -219,54 +222,78 @@ def test_report_names_what_a_row_ran_unlike_the_paper(tmp_path):
                     "bc": "lr 0.0003 (paper 0.0001)", "expert": "n/a"}
 
 
+def start_later(root, name, **delta):
+    """Run `name`'s start moved by a timedelta: fake runs all start now, side by side."""
+    path = root / name / "config.json"
+    run = json.loads(path.read_text())
+    started = datetime.datetime.fromisoformat(run["started"]) + datetime.timedelta(**delta)
+    path.write_text(json.dumps({**run, "started": started.isoformat(timespec="seconds")}))
+
+
+def ratio_rows(body, task):
+    section = body[body.index("## Wall-clock to 75%"):body.index("## Coverage")]
+    return [line for line in section.splitlines() if line.startswith(f"| {task} |")]
+
+
 def test_report_gives_the_wallclock_ratio_of_laifo_to_patchail(tmp_path, monkeypatch):
     monkeypatch.setattr(experts, "SHIPPED_DIR", tmp_path / "no_experts")  # 75% of the paper's experts
-    # evaluations a minute apart: cup_catch (75% of 980 = 735) LAIfO at 1 min, PatchAIL-W at 2 and 4 min;
-    # walker_walk (720) LAIfO at 2 min, PatchAIL-W never in its 3 min; cheetah_run LAIfO alone
+    # evaluations a minute apart: cup_catch (75% of 980 = 735) LAIfO at 1 min, PatchAIL-W at 2, side by
+    # side; walker_walk (720) LAIfO at 2 min, PatchAIL-W never in its 3 min, each alone an hour apart;
+    # cheetah_run LAIfO alone
     fake_run(tmp_path, "l", "cup_catch", "laifo", [[0, 800, 900]])
-    fake_run(tmp_path, "p", "cup_catch", "patchail", [[0, 100, 800, 900, 950], [0, 0, 0, 0, 900]])
+    fake_run(tmp_path, "p", "cup_catch", "patchail", [[0, 100, 800, 900, 950]])
     fake_run(tmp_path, "lw", "walker_walk", "laifo", [[0, 100, 900]])
     fake_run(tmp_path, "pw", "walker_walk", "patchail", [[0, 100, 200, 300]], num_worlds=2)
     fake_run(tmp_path, "lc", "cheetah_run", "laifo", [[0, 800]])
-    # walker_walk's PatchAIL-W started an hour after its LAIfO (2 min long) began: each had the card alone
-    path = tmp_path / "pw" / "config.json"
-    run = json.loads(path.read_text())
-    started = datetime.datetime.fromisoformat(run["started"]) + datetime.timedelta(hours=1)
-    path.write_text(json.dumps({**run, "started": started.isoformat(timespec="seconds")}))
+    for hours, name in enumerate(("lw", "pw", "lc"), 1):
+        start_later(tmp_path, name, hours=hours)
     body = report.build(str(tmp_path))
-    section = body[body.index("## Wall-clock to 75%"):body.index("## Learning curves")]
-    rows = {line.split("|")[1].strip(): line for line in section.splitlines() if line.startswith("| ")}
-    assert "| side by side | -, 1/1, 1.0 | -, 2/2, 3.0 | 0.33 | 0.69 | - |" in rows["cup_catch"]
+    rows = ratio_rows(body, "cup_catch")
+    assert len(rows) == 1 and "| side by side, 1 lane a process | -, 1/1, 1.0 | -, 1/1, 2.0 | 0.50 | 0.69 | - |" in rows[0]
     # what each side ran unlike the paper, where the two differ
-    assert ("| each alone | -, 1/1, 2.0 | -, 0/1, not reached | < 0.67 | 0.15 "
-            "| LAIfO: -; PatchAIL-W: num_worlds 2 (paper 1) |") in rows["walker_walk"]
-    assert "cheetah_run" not in rows
+    assert ("| each alone, 1 lane a process | -, 1/1, 2.0 | -, 0/1, not reached | < 0.67 | 0.15 "
+            "| LAIfO: -; PatchAIL-W: num_worlds 2 (paper 1) |") in ratio_rows(body, "walker_walk")[0]
+    assert ratio_rows(body, "cheetah_run") == []
 
 
 def test_the_ratio_pairs_the_settings_that_ran_alike(tmp_path, monkeypatch):
     monkeypatch.setattr(experts, "SHIPPED_DIR", tmp_path / "no_experts")  # 75% of the paper's experts
-    # one card: LAIfO at 1 world (at 75% in 1 min) and at 2 (in 2 min), PatchAIL-W at 2 (in 4 min)
+    # one card: LAIfO at 1 world (at 75% in 1 min, a day before) and at 2 (in 2 min), PatchAIL-W at 2 (in 4 min)
     fake_run(tmp_path, "l1", "cup_catch", "laifo", [[0, 800]])
     fake_run(tmp_path, "l2", "cup_catch", "laifo", [[0, 100, 800]], num_worlds=2)
     fake_run(tmp_path, "p2", "cup_catch", "patchail", [[0, 0, 0, 0, 800]], num_worlds=2)
+    start_later(tmp_path, "l1", days=-1)
+    rows = ratio_rows(report.build(str(tmp_path)), "cup_catch")
+    assert len(rows) == 1 and "| side by side, 1 lane a process |" in rows[0] and "| 0.50 |" in rows[0]
+    assert rows[0].endswith("| num_worlds 2 (paper 1) |")
+
+
+def test_lanes_that_ran_unlike_get_a_wallclock_each_and_the_ratio_only_those_alike(tmp_path, monkeypatch):
+    monkeypatch.setattr(experts, "SHIPPED_DIR", tmp_path / "no_experts")  # 75% of the paper's experts
+    # cup_catch (735): 3 LAIfO lanes in one process beside a LAIL run, at 75% in 2 min; a day later one
+    # LAIfO lane alone, in 1 min; a day after that PatchAIL-W alone, one lane, in 4 min
+    fake_run(tmp_path, "l3", "cup_catch", "laifo", [[0, 100, 800]] * 3)
+    fake_run(tmp_path, "b", "cup_catch", "lail", [[0, 100, 800]] * 3)
+    fake_run(tmp_path, "l1", "cup_catch", "laifo", [[0, 800]], lane_info=[{"seed": 3}])
+    fake_run(tmp_path, "p", "cup_catch", "patchail", [[0, 0, 0, 0, 800]])
+    start_later(tmp_path, "l1", days=1)
+    start_later(tmp_path, "p", days=2)
     body = report.build(str(tmp_path))
-    section = body[body.index("## Wall-clock to 75%"):body.index("## Learning curves")]
-    rows = [line for line in section.splitlines() if line.startswith("| cup_catch |")]
-    assert len(rows) == 1 and "| 0.50 |" in rows[0] and rows[0].endswith("| num_worlds 2 (paper 1) |")
+    laifo_row = next(line for line in body.splitlines() if line.startswith("| cup_catch | laifo |"))
+    assert ("| 1.0 (1 lane a process, alone: 1/1 lanes); 2.0 (3 lanes a process, beside lail: 3/3 lanes) |"
+            in laifo_row)
+    rows = ratio_rows(body, "cup_catch")
+    assert len(rows) == 1 and "| each alone, 1 lane a process | -, 1/1, 1.0 | -, 1/1, 4.0 | 0.25 |" in rows[0]
 
 
-def test_the_ratio_says_when_only_some_runs_shared_the_card(tmp_path):
-    fake_run(tmp_path, "l0", "cup_catch", "laifo", [[0, 800, 900]])
-    fake_run(tmp_path, "l1", "cup_catch", "laifo", [[0, 800, 900]], lane_info=[{"seed": 1}])
-    fake_run(tmp_path, "p", "cup_catch", "patchail", [[0, 100, 800]])
-    path = tmp_path / "l1" / "config.json"  # seed 1 ran a day later, alone
-    run = json.loads(path.read_text())
-    later = datetime.datetime.fromisoformat(run["started"]) + datetime.timedelta(days=1)
-    path.write_text(json.dumps({**run, "started": later.isoformat(timespec="seconds")}))
-    laifo, l1, patchail = (report.read_run(str(tmp_path / name)) for name in ("l0", "l1", "p"))
-    assert report._shared_card(laifo, patchail) == "side by side"
-    assert report._shared_card(l1, patchail) == "each alone"
-    assert report._shared_card(laifo + l1, patchail) == "partly side by side"
+def test_the_ratio_names_how_each_side_ran_where_none_ran_alike(tmp_path, monkeypatch):
+    monkeypatch.setattr(experts, "SHIPPED_DIR", tmp_path / "no_experts")  # 75% of the paper's experts
+    fake_run(tmp_path, "l", "cup_catch", "laifo", [[0, 800]])
+    fake_run(tmp_path, "p", "cup_catch", "patchail", [[0, 0, 800]] * 2)
+    start_later(tmp_path, "p", days=1)
+    rows = ratio_rows(report.build(str(tmp_path)), "cup_catch")
+    assert len(rows) == 1
+    assert "| LAIfO: 1 lane a process, alone; PatchAIL-W: 2 lanes a process, alone | -, 1/1, 1.0 | -, 2/2, 2.0 | 0.50 |" in rows[0]
 
 
 def test_report_counts_bc_in_gradient_steps(tmp_path):
