@@ -8,7 +8,9 @@ name, with "_no_gp" for a zero gradient penalty and "+reward" for the RL+V-IfO
 objective), card and setting, over every run of that task and algorithm, so seeds may come
 from several runs; lanes that differ in a hyperparameter (a sweep's values, two runs'
 learning rates) are rows of their own, the setting column naming the values that differ
-among that task and algorithm's runs on any card. Writes
+among that task and algorithm's runs on any card. A wall-clock depends on how a lane ran (the
+lanes of its process, the other runs on its card meanwhile) where its return does not: rows pool
+the returns of lanes that ran unlike, and give a wall-clock, and a curve, for each way they ran. Writes
 `results/README.md` (final return mean +- std over lanes next to the paper's value, at the
 frames reached of the paper's budget, return normalised by the expert, frames and wall-clock to
 75% of the expert return, LAIfO's wall-clock to it over PatchAIL-W's, card,
