@@ -75,7 +75,7 @@ class Lane:
     # How it ran, which its wall-clock depends on and its returns do not: the lanes of its process
     # (mapped one after another, each waits for the others' updates) and the algos of the other runs
     # that trained on the same card meanwhile (mark_company; None where a run does not say when it started).
-    process_lanes: int = 1
+    process_lanes: int
     beside: Optional[tuple] = None
 
 
